@@ -1,0 +1,1 @@
+"""PX4 offboard companion: MPC position control in wind over MAVSDK."""

@@ -1,0 +1,1 @@
+"""A simulated PX4 quadcopter on the MAVLink wire, with wind."""

@@ -1,0 +1,610 @@
+"""Flight metrics: step response, tracking error, limits, timing — pure functions on arrays.
+
+Every function takes numpy arrays (times in seconds, positions in metres, angles in radians) and
+returns plain floats or frozen dataclasses; nothing here reads files, clocks or randomness.
+Times need not be uniformly spaced: averages and durations weight each sample by the time it is
+held (sample-and-hold, the way a logger sees a signal), so a log decimated unevenly still gives
+the same answer.
+
+Conventions
+-----------
+- A *step* goes from ``initial`` to ``final``; ``y`` is the response sampled at ``t_s``.
+- Rise time is the 10–90 % rise time: the time between the first crossing of the 10 % level and
+  the first crossing of the 90 % level after it, with linear interpolation between samples.
+  It does not depend on when the reference changed (a controller with preview may start early).
+- Overshoot is the largest excursion past ``final`` in the direction of the step: metres, and
+  per cent of the step size. No excursion past ``final`` gives 0.
+- Settling time is measured from ``t_step_s``: the earliest time after which the response stays
+  within a band around ``final`` until the end of the window. The band is either ``"2%"`` of the
+  step size or ``"5cm"`` (±0.05 m), chosen by the caller. NaN if the response never settles
+  (the last sample is outside the band).
+- Steady-state error is the time-weighted mean of ``y − final`` over the final ``window_s`` of
+  the window (signed; take ``abs`` for a magnitude).
+- Missing answers are NaN, never an exception: a step that never reaches 90 % has NaN rise time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "BAND_5CM_M",
+    "StepResponse",
+    "ErrorStats",
+    "TimingStats",
+    "JitterStats",
+    "sample_weights_s",
+    "time_mean",
+    "crossing_time_s",
+    "rise_time_s",
+    "overshoot",
+    "settling_band_m",
+    "settling_time_s",
+    "steady_state_error",
+    "step_response",
+    "error_stats",
+    "tilt_rad",
+    "time_true_s",
+    "velocity_violation_s",
+    "tilt_violation_s",
+    "percentile_stats",
+    "loop_rate_hz",
+    "interarrival_jitter",
+    "any_true",
+    "AXES",
+    "Segment",
+    "mission_segments",
+    "AxisMetrics",
+    "FlightMetrics",
+    "flight_metrics",
+    "LoopMetrics",
+    "loop_metrics",
+]
+
+BAND_5CM_M = 0.05
+"""The absolute settling band, metres (``settling_band="5cm"``)."""
+
+
+@dataclass(frozen=True)
+class StepResponse:
+    """Step-response figures of one axis. NaN where a figure does not exist."""
+
+    step_m: float
+    """final − initial, metres (signed)."""
+    rise_time_s: float
+    """10–90 % rise time, seconds."""
+    overshoot_m: float
+    """Excursion past the final value in the step's direction, metres (≥ 0)."""
+    overshoot_pct: float
+    """overshoot_m as per cent of |step_m|."""
+    settling_time_s: float
+    """Time from the step until the response stays inside the band, seconds."""
+    settling_band_m: float
+    """Half-width of the settling band used, metres."""
+    steady_state_error_m: float
+    """Mean of y − final over the final window, metres (signed)."""
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    """Tracking-error figures: e = measured − reference."""
+
+    rms: float
+    """Time-weighted root mean square."""
+    max_abs: float
+    """Largest |e|."""
+    mean: float
+    """Time-weighted mean (signed)."""
+
+
+@dataclass(frozen=True)
+class TimingStats:
+    """Distribution of a duration (e.g. solve time), in the unit it was given."""
+
+    count: int
+    p50: float
+    p99: float
+    max: float
+    mean: float
+
+
+@dataclass(frozen=True)
+class JitterStats:
+    """Inter-arrival times of a stream of events, seconds."""
+
+    count: int
+    """Number of intervals."""
+    mean_s: float
+    std_s: float
+    """Jitter: standard deviation of the intervals."""
+    p50_s: float
+    p99_s: float
+    max_s: float
+    """Longest gap."""
+
+
+def _as_1d(name: str, a: np.ndarray) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be one-dimensional, got shape {arr.shape}")
+    return arr
+
+
+def _check_ty(t_s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    t = _as_1d("t_s", t_s)
+    v = _as_1d("y", y)
+    if t.shape != v.shape:
+        raise ValueError(f"t_s and y differ in length: {t.size} vs {v.size}")
+    if t.size and np.any(np.diff(t) < 0):
+        raise ValueError("t_s must be non-decreasing")
+    return t, v
+
+
+def sample_weights_s(t_s: np.ndarray) -> np.ndarray:
+    """How long each sample is held, seconds: t[i+1] − t[i]; the last sample gets the median step.
+
+    A single sample gets weight 1 (so means still work).
+    """
+    t = _as_1d("t_s", t_s)
+    if t.size == 0:
+        return t.copy()
+    if t.size == 1:
+        return np.ones(1)
+    dt = np.diff(t)
+    return np.append(dt, np.median(dt))
+
+
+def time_mean(t_s: np.ndarray, y: np.ndarray) -> float:
+    """Time-weighted mean of y (sample-and-hold). NaN for no samples."""
+    t, v = _check_ty(t_s, y)
+    if t.size == 0:
+        return float("nan")
+    w = sample_weights_s(t)
+    total = float(np.sum(w))
+    if total <= 0.0:
+        return float(np.mean(v))
+    return float(np.sum(w * v) / total)
+
+
+def crossing_time_s(t_s: np.ndarray, y: np.ndarray, level: float, *, rising: bool,
+                    start_index: int = 0) -> float:
+    """First time at or after ``start_index`` where y reaches ``level`` (interpolated), or NaN.
+
+    ``rising`` True looks for y ≥ level, False for y ≤ level.
+    """
+    t, v = _check_ty(t_s, y)
+    s = v - level if rising else level - v
+    idx = np.flatnonzero(s[start_index:] >= 0.0)
+    if idx.size == 0:
+        return float("nan")
+    i = start_index + int(idx[0])
+    if i == 0 or s[i - 1] >= 0.0:
+        return float(t[i])
+    # Linear interpolation between sample i-1 (below) and i (at or above).
+    frac = -s[i - 1] / (s[i] - s[i - 1])
+    return float(t[i - 1] + frac * (t[i] - t[i - 1]))
+
+
+def rise_time_s(t_s: np.ndarray, y: np.ndarray, initial: float, final: float,
+                low: float = 0.1, high: float = 0.9) -> float:
+    """10–90 % (by default) rise time of a step from ``initial`` to ``final``, seconds, or NaN."""
+    t, v = _check_ty(t_s, y)
+    step = final - initial
+    if step == 0.0 or t.size == 0:
+        return float("nan")
+    rising = step > 0
+    lo_level = initial + low * step
+    hi_level = initial + high * step
+    t_lo = crossing_time_s(t, v, lo_level, rising=rising)
+    if np.isnan(t_lo):
+        return float("nan")
+    start = int(np.searchsorted(t, t_lo, side="left"))
+    t_hi = crossing_time_s(t, v, hi_level, rising=rising, start_index=max(start - 1, 0))
+    return float(t_hi - t_lo)
+
+
+def overshoot(y: np.ndarray, initial: float, final: float) -> tuple[float, float]:
+    """(overshoot_m, overshoot_pct) of a step response; pct is NaN for a zero step."""
+    v = _as_1d("y", y)
+    step = final - initial
+    if v.size == 0:
+        return float("nan"), float("nan")
+    direction = 1.0 if step >= 0 else -1.0
+    over_m = max(0.0, float(np.max((v - final) * direction)))
+    pct = 100.0 * over_m / abs(step) if step != 0.0 else float("nan")
+    return over_m, pct
+
+
+def settling_band_m(step_m: float, settling_band: str) -> float:
+    """Half-width of the settling band: ``"2%"`` of |step_m| or ``"5cm"`` (0.05 m)."""
+    if settling_band == "2%":
+        return 0.02 * abs(step_m)
+    if settling_band == "5cm":
+        return BAND_5CM_M
+    raise ValueError(f"settling_band must be '2%' or '5cm', got {settling_band!r}")
+
+
+def settling_time_s(t_s: np.ndarray, y: np.ndarray, final: float, *, t_step_s: float,
+                    band_m: float) -> float:
+    """Seconds from ``t_step_s`` until y stays within ``final ± band_m`` to the end, or NaN.
+
+    The instant of entry is interpolated between the last sample outside and the first inside.
+    """
+    t, v = _check_ty(t_s, y)
+    if t.size == 0:
+        return float("nan")
+    outside = np.abs(v - final) > band_m
+    if outside[-1]:
+        return float("nan")
+    out_idx = np.flatnonzero(outside)
+    if out_idx.size == 0:
+        return max(0.0, float(t[0] - t_step_s))
+    i = int(out_idx[-1])  # last sample outside; i + 1 is inside for good
+    e0 = abs(v[i] - final) - band_m
+    e1 = abs(v[i + 1] - final) - band_m
+    frac = e0 / (e0 - e1) if e0 != e1 else 1.0
+    t_enter = t[i] + frac * (t[i + 1] - t[i])
+    return max(0.0, float(t_enter - t_step_s))
+
+
+def steady_state_error(t_s: np.ndarray, y: np.ndarray, final: float, *,
+                       window_s: float) -> float:
+    """Time-weighted mean of y − final over the last ``window_s`` seconds (signed), or NaN."""
+    t, v = _check_ty(t_s, y)
+    if t.size == 0:
+        return float("nan")
+    sel = t >= t[-1] - window_s
+    return time_mean(t[sel], v[sel] - final)
+
+
+def step_response(t_s: np.ndarray, y: np.ndarray, *, t_step_s: float, initial: float,
+                  final: float, settling_band: str = "2%", ss_window_s: float = 1.0
+                  ) -> StepResponse:
+    """All step-response figures of one axis over the window given (step at ``t_step_s``).
+
+    Pass the samples from the step to the end of its hold (before the next step).
+    ``settling_band`` is ``"2%"`` (of the step size) or ``"5cm"``.
+    """
+    t, v = _check_ty(t_s, y)
+    step = final - initial
+    band = settling_band_m(step, settling_band)
+    over_m, over_pct = overshoot(v, initial, final)
+    return StepResponse(
+        step_m=float(step),
+        rise_time_s=rise_time_s(t, v, initial, final),
+        overshoot_m=over_m,
+        overshoot_pct=over_pct,
+        settling_time_s=settling_time_s(t, v, final, t_step_s=t_step_s, band_m=band),
+        settling_band_m=band,
+        steady_state_error_m=steady_state_error(t, v, final, window_s=ss_window_s),
+    )
+
+
+def error_stats(t_s: np.ndarray, error: np.ndarray) -> ErrorStats:
+    """RMS, max |e| and mean of a tracking error, time-weighted. NaN for no samples."""
+    t, e = _check_ty(t_s, error)
+    if t.size == 0:
+        nan = float("nan")
+        return ErrorStats(nan, nan, nan)
+    return ErrorStats(
+        rms=float(np.sqrt(time_mean(t, e * e))),
+        max_abs=float(np.max(np.abs(e))),
+        mean=time_mean(t, e),
+    )
+
+
+def tilt_rad(roll_rad: np.ndarray, pitch_rad: np.ndarray) -> np.ndarray:
+    """Angle between body z and vertical for a roll-pitch(-yaw) attitude, radians."""
+    c = np.cos(np.asarray(roll_rad, float)) * np.cos(np.asarray(pitch_rad, float))
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def time_true_s(t_s: np.ndarray, mask: np.ndarray) -> float:
+    """Total time (sample-and-hold) during which ``mask`` is true, seconds."""
+    t = _as_1d("t_s", t_s)
+    m = np.asarray(mask, dtype=bool)
+    if m.shape != t.shape:
+        raise ValueError(f"t_s and mask differ in shape: {t.shape} vs {m.shape}")
+    if t.size == 0:
+        return 0.0
+    return float(np.sum(sample_weights_s(t)[m])) if t.size > 1 else 0.0
+
+
+def velocity_violation_s(t_s: np.ndarray, vel_mps: np.ndarray, limit_mps: float = 2.0
+                         ) -> tuple[float, float, float]:
+    """Seconds spent with |v| > limit on each of the three axes; ``vel_mps`` is (n, 3)."""
+    v = np.asarray(vel_mps, dtype=float)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"vel_mps must have shape (n, 3), got {v.shape}")
+    return tuple(time_true_s(t_s, np.abs(v[:, k]) > limit_mps) for k in range(3))  # type: ignore[return-value]
+
+
+def tilt_violation_s(t_s: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray,
+                     limit_rad: float) -> float:
+    """Seconds with |roll| or |pitch| beyond ``limit_rad`` (the paper's per-angle bound)."""
+    r = np.abs(np.asarray(roll_rad, float))
+    p = np.abs(np.asarray(pitch_rad, float))
+    return time_true_s(t_s, (r > limit_rad) | (p > limit_rad))
+
+
+def percentile_stats(values: np.ndarray) -> TimingStats:
+    """p50, p99, max and mean of a sample (NaNs ignored); NaN figures for an empty one."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        nan = float("nan")
+        return TimingStats(0, nan, nan, nan, nan)
+    return TimingStats(
+        count=int(v.size),
+        p50=float(np.percentile(v, 50)),
+        p99=float(np.percentile(v, 99)),
+        max=float(np.max(v)),
+        mean=float(np.mean(v)),
+    )
+
+
+def loop_rate_hz(t_s: np.ndarray) -> float:
+    """Average rate of a loop whose iterations happened at ``t_s``: (n − 1) / span, Hz."""
+    t = _as_1d("t_s", t_s)
+    if t.size < 2 or t[-1] <= t[0]:
+        return float("nan")
+    return float((t.size - 1) / (t[-1] - t[0]))
+
+
+def interarrival_jitter(rx_t_s: np.ndarray) -> JitterStats:
+    """Inter-arrival statistics from a "time of last arrival" column sampled by a logger.
+
+    ``rx_t_s`` is the plant's ``sp_rx_t_s``: each row repeats the time of the last accepted
+    setpoint, so only its changes are arrivals. Values ≤ 0 or NaN (nothing received yet) are
+    ignored. Arrivals closer together than the logger's period collapse into one; the plant logs
+    every physics step (2 ms), far below the 50 ms control period.
+    """
+    r = _as_1d("rx_t_s", rx_t_s)
+    r = r[np.isfinite(r) & (r > 0.0)]
+    if r.size:
+        keep = np.concatenate(([True], np.diff(r) != 0.0))
+        r = r[keep]
+    d = np.diff(r)
+    if d.size == 0:
+        nan = float("nan")
+        return JitterStats(0, nan, nan, nan, nan, nan)
+    return JitterStats(
+        count=int(d.size),
+        mean_s=float(np.mean(d)),
+        std_s=float(np.std(d)),
+        p50_s=float(np.percentile(d, 50)),
+        p99_s=float(np.percentile(d, 99)),
+        max_s=float(np.max(d)),
+    )
+
+
+def any_true(flags: np.ndarray) -> bool:
+    """True if any element of a 0/1 (or NaN-padded) column is set."""
+    f = np.asarray(flags, dtype=float)
+    return bool(np.any(np.nan_to_num(f) != 0.0))
+
+
+# --------------------------------------------------------------------------------------------
+# Whole flights: a mission cut into segments (one per waypoint), figures per axis.
+
+AXES = ("n", "e", "d")
+"""Axis names of NED arrays, in column order."""
+
+CONTROLLED_PHASES = frozenset({"takeoff", "mission", "land"})
+"""Flight phases in which the companion's controller commands the vehicle."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """Rows ``[start, stop)`` of a mission during which one waypoint was the target."""
+
+    waypoint_index: float
+    start: int
+    stop: int
+    t_start_s: float
+    t_end_s: float
+    initial_ned_m: tuple[float, float, float]
+    """Target before this segment (the previous segment's), NED, metres."""
+    final_ned_m: tuple[float, float, float]
+    """Reference at the segment's last row, NED, metres."""
+
+
+def mission_segments(t_s: np.ndarray, ref_ned_m: np.ndarray, waypoint_index: np.ndarray
+                     ) -> list[Segment]:
+    """Cut mission rows into segments where ``waypoint_index`` changes.
+
+    Pass only the rows of the mission phase. The first segment starts from its own first
+    reference (so it is a hold, not a step).
+    """
+    t = _as_1d("t_s", t_s)
+    ref = np.asarray(ref_ned_m, dtype=float)
+    wp = np.nan_to_num(np.asarray(waypoint_index, dtype=float), nan=-1.0)
+    if t.size == 0:
+        return []
+    cuts = np.flatnonzero(np.diff(wp) != 0.0) + 1
+    bounds = np.concatenate(([0], cuts, [t.size]))
+    segments: list[Segment] = []
+    previous = tuple(float(x) for x in ref[0])
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        final = tuple(float(x) for x in ref[b - 1])
+        segments.append(Segment(float(wp[a]), int(a), int(b), float(t[a]), float(t[b - 1]),
+                                previous, final))  # type: ignore[arg-type]
+        previous = final
+    return segments
+
+
+@dataclass(frozen=True)
+class AxisMetrics:
+    """Figures of one axis over a whole mission (worst step for the step figures)."""
+
+    axis: str
+    steps: int
+    """Steps of at least ``min_step_m`` on this axis."""
+    rise_time_s: float
+    """Largest 10–90 % rise time over the steps; NaN if none, or if one never reached 90 %."""
+    overshoot_m: float
+    overshoot_pct: float
+    settling_time_s: float
+    """Largest over the steps; NaN if one never settled."""
+    steady_state_error_m: float
+    """Mean error over the final window of the mission's last segment (signed)."""
+    rms_m: float
+    """RMS of position − reference over the mission phase."""
+    max_abs_m: float
+    hold_rms_m: float
+    """RMS over the mission rows at least ``transient_s`` after their segment began."""
+
+
+@dataclass(frozen=True)
+class FlightMetrics:
+    """Tracking and limit figures of one flight, from the trace they were computed on."""
+
+    source: str
+    axes: tuple[AxisMetrics, ...]
+    mission_s: float
+    rms_3d_m: float
+    """RMS of the 3-D position error over the mission."""
+    max_3d_m: float
+    hold_rms_3d_m: float
+    steady_state_error_3d_m: float
+    """Norm of the per-axis steady-state errors."""
+    max_tilt_deg: float
+    """Largest tilt while the controller commanded (takeoff, mission, land)."""
+    tilt_violation_s: float
+    """Time with |roll| or |pitch| above the tilt limit."""
+    velocity_violation_s: tuple[float, float, float]
+    """Time with |v| above the velocity limit, per NED axis."""
+    settling_band: str
+    steps: tuple[tuple[int, str, StepResponse], ...]
+    """(segment number, axis, response) of every step analysed."""
+
+    def axis(self, name: str) -> AxisMetrics:
+        return self.axes[AXES.index(name)]
+
+
+def _worst(values: list[float]) -> float:
+    if not values or any(np.isnan(v) for v in values):
+        return float("nan")
+    return float(max(values))
+
+
+def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray,
+                   roll_rad: np.ndarray, pitch_rad: np.ndarray, ref_ned_m: np.ndarray,
+                   phase: np.ndarray, waypoint_index: np.ndarray, *, source: str = "",
+                   settling_band: str = "2%", min_step_m: float = 0.2,
+                   ss_window_s: float = 1.0, transient_s: float = 3.0,
+                   tilt_limit_rad: float = float(np.radians(30.0)),
+                   velocity_limit_mps: float = 2.0) -> FlightMetrics:
+    """Figures of a whole flight from aligned arrays (e.g. a :class:`companion.logs.FlightTrace`).
+
+    Step figures cover every mission segment whose target moves by at least ``min_step_m`` on an
+    axis; the steady-state error is the mean over the last ``ss_window_s`` (at most half the
+    segment) of the mission's final segment. Phases are the companion's flight-log phases.
+    """
+    t = _as_1d("t_s", t_s)
+    pos = np.asarray(pos_ned_m, float).reshape(-1, 3)
+    vel = np.asarray(vel_ned_mps, float).reshape(-1, 3)
+    ref = np.asarray(ref_ned_m, float).reshape(-1, 3)
+    ph = np.asarray(phase).astype(str)
+    wp = np.asarray(waypoint_index, float)
+    roll = np.asarray(roll_rad, float)
+    pitch = np.asarray(pitch_rad, float)
+
+    mission = ph == "mission"
+    tm, pm, rm, wm = t[mission], pos[mission], ref[mission], wp[mission]
+    segments = mission_segments(tm, rm, wm)
+    since_start = np.zeros(tm.size)
+    for seg in segments:
+        since_start[seg.start:seg.stop] = tm[seg.start:seg.stop] - seg.t_start_s
+    hold = since_start >= transient_s
+
+    steps: list[tuple[int, str, StepResponse]] = []
+    axes: list[AxisMetrics] = []
+    err = pm - rm
+    for k, name in enumerate(AXES):
+        responses = []
+        for n, seg in enumerate(segments):
+            step = seg.final_ned_m[k] - seg.initial_ned_m[k]
+            if abs(step) < min_step_m:
+                continue
+            sl = slice(seg.start, seg.stop)
+            resp = step_response(tm[sl], pm[sl, k], t_step_s=seg.t_start_s,
+                                 initial=seg.initial_ned_m[k], final=seg.final_ned_m[k],
+                                 settling_band=settling_band, ss_window_s=ss_window_s)
+            responses.append(resp)
+            steps.append((n, name, resp))
+        if segments:
+            last = segments[-1]
+            sl = slice(last.start, last.stop)
+            window = min(ss_window_s, 0.5 * (last.t_end_s - last.t_start_s))
+            sse = steady_state_error(tm[sl], pm[sl, k], last.final_ned_m[k], window_s=window)
+        else:
+            sse = float("nan")
+        stats = error_stats(tm, err[:, k])
+        hold_stats = error_stats(tm[hold], err[hold, k])
+        axes.append(AxisMetrics(
+            axis=name, steps=len(responses),
+            rise_time_s=_worst([r.rise_time_s for r in responses]),
+            overshoot_m=_worst([r.overshoot_m for r in responses]),
+            overshoot_pct=_worst([r.overshoot_pct for r in responses]),
+            settling_time_s=_worst([r.settling_time_s for r in responses]),
+            steady_state_error_m=sse, rms_m=stats.rms, max_abs_m=stats.max_abs,
+            hold_rms_m=hold_stats.rms))
+
+    norm = np.linalg.norm(err, axis=1)
+    controlled = np.isin(ph, list(CONTROLLED_PHASES))
+    tc = t[controlled]
+    tilt = tilt_rad(roll[controlled], pitch[controlled])
+    return FlightMetrics(
+        source=source,
+        axes=tuple(axes),
+        mission_s=float(tm[-1] - tm[0]) if tm.size else 0.0,
+        rms_3d_m=error_stats(tm, norm).rms,
+        max_3d_m=error_stats(tm, norm).max_abs,
+        hold_rms_3d_m=error_stats(tm[hold], norm[hold]).rms,
+        steady_state_error_3d_m=float(np.linalg.norm([a.steady_state_error_m for a in axes])),
+        max_tilt_deg=float(np.degrees(np.max(tilt))) if tilt.size else float("nan"),
+        tilt_violation_s=tilt_violation_s(tc, roll[controlled], pitch[controlled],
+                                          tilt_limit_rad),
+        velocity_violation_s=velocity_violation_s(tc, vel[controlled], velocity_limit_mps),
+        settling_band=settling_band,
+        steps=tuple(steps),
+    )
+
+
+@dataclass(frozen=True)
+class LoopMetrics:
+    """The companion's control loop, from its flight log (controlled phases only)."""
+
+    rate_hz: float
+    solve_ms: TimingStats
+    state_age_ms: TimingStats
+    missed_deadlines: int
+    fallbacks: int
+    """Steps whose controller output was a fallback (solver failure, infeasible QP...)."""
+
+
+def loop_metrics(t_s: np.ndarray, phase: np.ndarray, solve_ms: np.ndarray,
+                 state_age_ms: np.ndarray, missed_deadline: np.ndarray,
+                 fallback: np.ndarray) -> LoopMetrics:
+    """Loop rate, solve time, state age, missed deadlines and fallbacks of the controlled rows.
+
+    ``missed_deadline`` may be a per-step flag or a running count: a non-decreasing column with
+    a value above 1 is read as a count (its increase), anything else as flags (their sum).
+    """
+    ph = np.asarray(phase).astype(str)
+    sel = np.isin(ph, list(CONTROLLED_PHASES))
+    missed = np.nan_to_num(np.asarray(missed_deadline, float)[sel])
+    if missed.size and np.all(np.diff(missed) >= 0) and missed.max() > 1:
+        n_missed = int(missed[-1] - missed[0] + (missed[0] if missed[0] <= 1 else 0))
+    else:
+        n_missed = int(np.sum(missed != 0))
+    return LoopMetrics(
+        rate_hz=loop_rate_hz(np.asarray(t_s, float)[sel]),
+        solve_ms=percentile_stats(np.asarray(solve_ms, float)[sel]),
+        state_age_ms=percentile_stats(np.asarray(state_age_ms, float)[sel]),
+        missed_deadlines=n_missed,
+        fallbacks=int(np.sum(np.nan_to_num(np.asarray(fallback, float)[sel]) != 0)),
+    )

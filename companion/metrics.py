@@ -409,6 +409,11 @@ class Segment:
     """Target before this segment (the previous segment's), NED, metres."""
     final_ned_m: tuple[float, float, float]
     """Reference at the segment's last row, NED, metres."""
+    is_step: bool
+    """The reference jumped to ``final_ned_m`` at the segment's start (rather than moving)."""
+
+
+_STEP_TOLERANCE_M = 1e-3
 
 
 def mission_segments(t_s: np.ndarray, ref_ned_m: np.ndarray, waypoint_index: np.ndarray
@@ -416,7 +421,8 @@ def mission_segments(t_s: np.ndarray, ref_ned_m: np.ndarray, waypoint_index: np.
     """Cut mission rows into segments where ``waypoint_index`` changes.
 
     Pass only the rows of the mission phase. The first segment starts from its own first
-    reference (so it is a hold, not a step).
+    reference (so it is a hold, not a step). A segment whose reference moves along a path to
+    its waypoint (a ramp) is not a step: step figures are not computed on it.
     """
     t = _as_1d("t_s", t_s)
     ref = np.asarray(ref_ned_m, dtype=float)
@@ -429,8 +435,9 @@ def mission_segments(t_s: np.ndarray, ref_ned_m: np.ndarray, waypoint_index: np.
     previous = tuple(float(x) for x in ref[0])
     for a, b in zip(bounds[:-1], bounds[1:]):
         final = tuple(float(x) for x in ref[b - 1])
+        is_step = bool(np.max(np.abs(ref[a] - ref[b - 1])) < _STEP_TOLERANCE_M)
         segments.append(Segment(float(wp[a]), int(a), int(b), float(t[a]), float(t[b - 1]),
-                                previous, final))  # type: ignore[arg-type]
+                                previous, final, is_step))  # type: ignore[arg-type]
         previous = final
     return segments
 
@@ -499,8 +506,8 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
                    velocity_limit_mps: float = 2.0) -> FlightMetrics:
     """Figures of a whole flight from aligned arrays (e.g. a :class:`companion.logs.FlightTrace`).
 
-    Step figures cover every mission segment whose target moves by at least ``min_step_m`` on an
-    axis; the steady-state error is the mean over the last ``ss_window_s`` (at most half the
+    Step figures cover every mission segment whose reference steps by at least ``min_step_m``
+    on an axis (not those where it moves along a path); the steady-state error is the mean over the last ``ss_window_s`` (at most half the
     segment) of the mission's final segment. Phases are the companion's flight-log phases.
     """
     t = _as_1d("t_s", t_s)
@@ -527,7 +534,7 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
         responses = []
         for n, seg in enumerate(segments):
             step = seg.final_ned_m[k] - seg.initial_ned_m[k]
-            if abs(step) < min_step_m:
+            if not seg.is_step or abs(step) < min_step_m:
                 continue
             sl = slice(seg.start, seg.stop)
             resp = step_response(tm[sl], pm[sl, k], t_step_s=seg.t_start_s,

@@ -236,3 +236,16 @@ def test_loop_metrics_reads_flags_and_counts():
     counts = np.cumsum(flags)
     assert m.loop_metrics(t, phase, solve, solve, counts, flags).missed_deadlines == 3
     assert m.loop_metrics(t, phase, solve, solve, counts, flags).fallbacks == 3
+
+
+def test_a_ramped_reference_is_not_a_step():
+    t = np.arange(0.0, 10.0, 0.01)
+    ref = np.zeros((t.size, 3))
+    ref[:, 0] = np.clip(t - 2.0, 0.0, 4.0)  # 1 m/s from 2 s to 6 s
+    wp = (t >= 2.0).astype(float)
+    segs = m.mission_segments(t, ref, wp)
+    assert [s.is_step for s in segs] == [True, False]
+    fm = m.flight_metrics(t, ref, np.zeros_like(ref), np.zeros(t.size), np.zeros(t.size), ref,
+                          np.full(t.size, "mission"), wp)
+    assert fm.axis("n").steps == 0 and math.isnan(fm.axis("n").rise_time_s)
+    assert fm.rms_3d_m == 0.0

@@ -1,0 +1,130 @@
+"""The companion's flight log (contract C4): CSV, one row per control step, flushed continuously.
+
+Layout: `#` comment lines (units and frames, controller, config, vehicle, connect URL), one
+header row, then rows. Text fields never contain commas (they are replaced by `;`). Booleans are
+written 0/1. `companion.logs.read_flight_log` reads it back.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
+    "t_s", "vehicle_time_s", "phase", "mode",
+    "pos_n_m", "pos_e_m", "pos_d_m", "vel_n_mps", "vel_e_mps", "vel_d_mps",
+    "ref_n_m", "ref_e_m", "ref_d_m", "ref_yaw_deg",
+    "u_roll_rad", "u_pitch_rad", "u_dc_n",
+    "sp_roll_deg", "sp_pitch_deg", "sp_yaw_deg", "sp_thrust_norm",
+    "solve_ms", "iterations", "status", "fallback",
+    "dist_n_mps2", "dist_e_mps2", "dist_d_mps2",
+    "state_age_ms", "missed_deadline", "waypoint_index",
+    # beyond contract C4:
+    "roll_deg", "pitch_deg", "yaw_deg", "loop_period_ms", "sent",
+)
+"""Contract C4 columns, then extra ones: measured attitude (deg), the time since the previous
+control step (ms, in clock time) and whether the setpoint was actually sent (0 when streaming was
+stopped by a safety action)."""
+
+UNITS_COMMENT = (
+    "# t_s: companion clock time since the log opened, s (vehicle time with the vehicle clock);"
+    " vehicle_time_s: vehicle boot time of the state used, s\n"
+    "# positions NED m relative to the vehicle's local origin, velocities NED m/s;"
+    " u = (roll_rad, pitch_rad, dc_n = thrust - weight N);"
+    " sp_* = attitude setpoint sent (deg, thrust_norm 0..1);"
+    " dist_* = observer acceleration disturbance NED m/s^2;"
+    " solve_ms and state_age_ms in wall ms; missed_deadline 0/1\n"
+)
+
+
+@dataclass
+class FlightLogRow:
+    """One control step. Missing numbers are NaN (written as empty fields)."""
+    t_s: float
+    vehicle_time_s: float
+    phase: str
+    mode: str
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_mps: tuple[float, float, float]
+    ref_ned_m: tuple[float, float, float]
+    ref_yaw_deg: float
+    u: tuple[float, float, float]
+    sp_roll_deg: float
+    sp_pitch_deg: float
+    sp_yaw_deg: float
+    sp_thrust_norm: float
+    solve_ms: float
+    iterations: int
+    status: str
+    fallback: bool
+    dist_ned_mps2: tuple[float, float, float]
+    state_age_ms: float
+    missed_deadline: bool
+    waypoint_index: int
+    attitude_deg: tuple[float, float, float]
+    loop_period_ms: float
+    sent: bool
+
+    def fields(self) -> list[str]:
+        values: list[object] = [
+            self.t_s, self.vehicle_time_s, self.phase, self.mode,
+            *self.pos_ned_m, *self.vel_ned_mps, *self.ref_ned_m, self.ref_yaw_deg,
+            *self.u, self.sp_roll_deg, self.sp_pitch_deg, self.sp_yaw_deg, self.sp_thrust_norm,
+            self.solve_ms, self.iterations, self.status, self.fallback,
+            *self.dist_ned_mps2, self.state_age_ms, self.missed_deadline, self.waypoint_index,
+            *self.attitude_deg, self.loop_period_ms, self.sent,
+        ]
+        return [_format(v) for v in values]
+
+
+def _format(value: object) -> str:
+    if isinstance(value, bool):
+        return "1" if value else "0"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return "" if not math.isfinite(value) else f"{value:.6g}"
+    return str(value).replace(",", ";").replace("\n", " ")
+
+
+class FlightLog:
+    """Writes the flight log; every row is flushed so a reader (or a crash) sees it at once."""
+
+    def __init__(self, path: str | Path, comments: dict[str, str]) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: TextIO | None = self.path.open("w", newline="")
+        self._file.write("# companion flight log (contract C4)\n")
+        self._file.write(UNITS_COMMENT)
+        for key, value in comments.items():
+            self._file.write(f"# {key}: {_format(value)}\n")
+        self._file.write(",".join(FLIGHT_LOG_COLUMNS) + "\n")
+        self._file.flush()
+        self.rows_written = 0
+
+    def write(self, row: FlightLogRow) -> None:
+        if self._file is None:
+            return
+        self._file.write(",".join(row.fields()) + "\n")
+        self._file.flush()
+        self.rows_written += 1
+
+    def comment(self, text: str) -> None:
+        """An event line (`# event: ...`) between rows: safety actions, mode changes."""
+        if self._file is None:
+            return
+        self._file.write(f"# {_format(text)}\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> "FlightLog":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

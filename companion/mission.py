@@ -1,0 +1,323 @@
+"""Missions: waypoints with hold times and yaw, and the reference trajectory they define.
+
+A mission is a list of waypoints in the local NED frame, metres, relative to the point where the
+vehicle took off (its position when armed). The first waypoint is the mission *start*: the
+vehicle climbs there under the controller before the mission clock starts. From then on the
+reference is a pure function of mission time (`MissionReference`), so the controller can be fed
+the reference over its whole horizon (reference preview) and two flights of one mission can be
+compared sample by sample.
+
+Between waypoints the reference either *steps* (the paper's experiment: `speed_mps` absent or 0)
+or moves along the straight line at `speed_mps`; it then stays at the waypoint for `hold_s`.
+
+Sources: our TOML format (see `companion/missions/*.toml`) or a QGroundControl `.plan` file
+(its simple MAV_CMD_NAV_WAYPOINT items: hold time param1, yaw param4, lat/lon/alt converted to NED
+relative to the plan's home).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+
+class MissionError(ValueError):
+    """A mission file that cannot be flown; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    pos_ned_m: tuple[float, float, float]
+    """Position relative to the takeoff point, NED, m (down < 0 is above it)."""
+    yaw_deg: float
+    """Heading to fly at this waypoint, deg (0 north, 90 east)."""
+    hold_s: float
+    """Time the reference stays here once it has arrived, s."""
+    speed_mps: float
+    """Speed of the reference on the way here, m/s; 0 = step to the waypoint at once."""
+
+
+@dataclass(frozen=True)
+class Mission:
+    name: str
+    waypoints: tuple[Waypoint, ...]
+    """Non-empty; waypoints[0] is the mission start."""
+    source: str
+    """Where it was loaded from (file name or bundled name), for logs."""
+
+    @property
+    def start(self) -> Waypoint:
+        return self.waypoints[0]
+
+
+_BUNDLED = ("paper", "square", "hover")
+
+
+def bundled_missions() -> list[str]:
+    """Names of the missions shipped in `companion/missions/`."""
+    return list(_BUNDLED)
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Load a mission from a `.toml` or QGroundControl `.plan` file, or a bundled name
+    (`paper`, `square`, `hover`). Raises `MissionError` naming the file and the problem."""
+    text_path = str(path)
+    if text_path in _BUNDLED:
+        ref = resources.files("companion") / "missions" / f"{text_path}.toml"
+        return _parse_toml(ref.read_text(), source=text_path)
+    p = Path(path)
+    if not p.is_file():
+        raise MissionError(f"mission {text_path}: no such file (bundled missions: "
+                           f"{', '.join(_BUNDLED)})")
+    text = p.read_text()
+    if p.suffix == ".plan":
+        return _parse_plan(text, source=p.name)
+    if p.suffix == ".toml":
+        return _parse_toml(text, source=p.name)
+    raise MissionError(f"mission {p.name}: expected a .toml or .plan file")
+
+
+# --- TOML -----------------------------------------------------------------------------------
+
+_MISSION_KEYS = {"name", "speed_mps", "yaw_deg"}
+_WAYPOINT_KEYS = {"pos_ned_m", "yaw_deg", "hold_s", "speed_mps"}
+
+
+def _parse_toml(text: str, source: str) -> Mission:
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise MissionError(f"mission {source}: not valid TOML: {e}") from None
+    unknown = set(doc) - {"mission", "waypoints"}
+    if unknown:
+        raise MissionError(f"mission {source}: unknown table(s) {sorted(unknown)} "
+                           "(expected [mission] and [[waypoints]])")
+    head = doc.get("mission", {})
+    if not isinstance(head, dict):
+        raise MissionError(f"mission {source}: [mission] must be a table")
+    unknown = set(head) - _MISSION_KEYS
+    if unknown:
+        raise MissionError(f"mission {source}: mission: unknown field(s) {sorted(unknown)}")
+    name = head.get("name", Path(source).stem)
+    if not isinstance(name, str):
+        raise MissionError(f"mission {source}: mission.name: must be a string")
+    default_speed = _number(head.get("speed_mps", 0.0), source, "mission.speed_mps")
+    default_yaw = _number(head.get("yaw_deg", 0.0), source, "mission.yaw_deg")
+    items = doc.get("waypoints")
+    if not isinstance(items, list) or not items:
+        raise MissionError(f"mission {source}: needs at least one [[waypoints]] entry")
+    waypoints = []
+    for i, item in enumerate(items):
+        where = f"waypoints[{i}]"
+        if not isinstance(item, dict):
+            raise MissionError(f"mission {source}: {where}: must be a table")
+        unknown = set(item) - _WAYPOINT_KEYS
+        if unknown:
+            raise MissionError(f"mission {source}: {where}: unknown field(s) {sorted(unknown)} "
+                               f"(allowed: {sorted(_WAYPOINT_KEYS)})")
+        if "pos_ned_m" not in item:
+            raise MissionError(f"mission {source}: {where}.pos_ned_m: missing")
+        pos = item["pos_ned_m"]
+        if not isinstance(pos, list) or len(pos) != 3:
+            raise MissionError(f"mission {source}: {where}.pos_ned_m: expected [north, east, "
+                               f"down] in metres, got {pos!r}")
+        pos_ned = tuple(_number(v, source, f"{where}.pos_ned_m") for v in pos)
+        waypoints.append(Waypoint(
+            pos_ned_m=pos_ned,  # type: ignore[arg-type]
+            yaw_deg=_number(item.get("yaw_deg", default_yaw), source, f"{where}.yaw_deg"),
+            hold_s=_number(item.get("hold_s", 0.0), source, f"{where}.hold_s"),
+            speed_mps=_number(item.get("speed_mps", default_speed), source, f"{where}.speed_mps"),
+        ))
+    return _validated(Mission(name=name, waypoints=tuple(waypoints), source=source))
+
+
+def _number(value: object, source: str, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MissionError(f"mission {source}: {field}: expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise MissionError(f"mission {source}: {field}: must be finite, got {value!r}")
+    return float(value)
+
+
+def _validated(mission: Mission) -> Mission:
+    for i, wp in enumerate(mission.waypoints):
+        where = f"mission {mission.source}: waypoints[{i}]"
+        if wp.pos_ned_m[2] >= 0.0:
+            raise MissionError(f"{where}.pos_ned_m: down = {wp.pos_ned_m[2]:g} m is not above "
+                               "the takeoff point (down must be < 0)")
+        if wp.hold_s < 0.0:
+            raise MissionError(f"{where}.hold_s: must be >= 0 s, got {wp.hold_s:g}")
+        if wp.speed_mps < 0.0:
+            raise MissionError(f"{where}.speed_mps: must be >= 0 m/s (0 = step), "
+                               f"got {wp.speed_mps:g}")
+    return mission
+
+
+# --- QGroundControl .plan -------------------------------------------------------------------
+
+_MAV_CMD_NAV_WAYPOINT = 16
+_MAV_CMD_NAV_LAND = 21
+_MAV_CMD_NAV_TAKEOFF = 22
+_MAV_FRAME_GLOBAL = 0                 # altitude AMSL
+_MAV_FRAME_GLOBAL_RELATIVE_ALT = 3    # altitude above home
+_MAV_FRAME_GLOBAL_INT = 5
+_MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+_EARTH_RADIUS_M = 6371000.0           # PX4's CONSTANTS_RADIUS_OF_EARTH
+
+
+def ned_from_global(lat_deg: float, lon_deg: float, ref_lat_deg: float,
+                    ref_lon_deg: float) -> tuple[float, float]:
+    """(north_m, east_m) of a point relative to a reference, by the azimuthal equidistant
+    projection PX4 uses for its local frame (`MapProjection::project`)."""
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    lat0, lon0 = math.radians(ref_lat_deg), math.radians(ref_lon_deg)
+    cos_d_lon = math.cos(lon - lon0)
+    arg = math.sin(lat0) * math.sin(lat) + math.cos(lat0) * math.cos(lat) * cos_d_lon
+    arg = min(max(arg, -1.0), 1.0)
+    c = math.acos(arg)
+    k = c / math.sin(c) if abs(c) > 1e-12 else 1.0
+    north = k * (math.cos(lat0) * math.sin(lat) - math.sin(lat0) * math.cos(lat) * cos_d_lon)
+    east = k * math.cos(lat) * math.sin(lon - lon0)
+    return north * _EARTH_RADIUS_M, east * _EARTH_RADIUS_M
+
+
+def _parse_plan(text: str, source: str) -> Mission:
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise MissionError(f"mission {source}: not valid JSON: {e}") from None
+    if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
+        raise MissionError(f"mission {source}: not a QGroundControl plan (fileType != 'Plan')")
+    mission = doc.get("mission")
+    if not isinstance(mission, dict):
+        raise MissionError(f"mission {source}: missing 'mission' object")
+    home = mission.get("plannedHomePosition")
+    if not (isinstance(home, list) and len(home) == 3
+            and all(isinstance(v, (int, float)) for v in home)):
+        raise MissionError(f"mission {source}: mission.plannedHomePosition: expected "
+                           "[lat_deg, lon_deg, alt_m]")
+    home_lat, home_lon, home_alt = (float(v) for v in home)
+    speed = mission.get("hoverSpeed", 0.0)
+    speed = float(speed) if isinstance(speed, (int, float)) else 0.0
+    items = mission.get("items")
+    if not isinstance(items, list):
+        raise MissionError(f"mission {source}: mission.items: expected a list")
+    waypoints: list[Waypoint] = []
+    yaw_deg = 0.0
+    for i, item in enumerate(items):
+        where = f"mission {source}: mission.items[{i}]"
+        if not isinstance(item, dict) or item.get("type") != "SimpleItem":
+            kind = item.get("type") if isinstance(item, dict) else type(item).__name__
+            raise MissionError(f"{where}: only simple items are supported, got {kind!r}")
+        command, frame, params = item.get("command"), item.get("frame"), item.get("params")
+        if command == _MAV_CMD_NAV_LAND:
+            break   # the companion lands by itself after the last waypoint
+        if command not in (_MAV_CMD_NAV_WAYPOINT, _MAV_CMD_NAV_TAKEOFF):
+            raise MissionError(f"{where}: command {command} is not supported (only "
+                               "MAV_CMD_NAV_WAYPOINT 16, NAV_TAKEOFF 22 and NAV_LAND 21)")
+        if not isinstance(params, list) or len(params) != 7:
+            raise MissionError(f"{where}.params: expected 7 values")
+        hold_s, _, _, yaw, lat, lon, alt = params
+        if alt is None or not isinstance(alt, (int, float)):
+            raise MissionError(f"{where}.params[6]: altitude missing")
+        if frame in (_MAV_FRAME_GLOBAL_RELATIVE_ALT, _MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            down = -float(alt)
+        elif frame in (_MAV_FRAME_GLOBAL, _MAV_FRAME_GLOBAL_INT):
+            down = -(float(alt) - home_alt)
+        else:
+            raise MissionError(f"{where}.frame: {frame} is not supported (use relative "
+                               "altitude 3 or AMSL 0)")
+        if command == _MAV_CMD_NAV_TAKEOFF and not (isinstance(lat, (int, float))
+                                                    and isinstance(lon, (int, float))
+                                                    and (lat != 0 or lon != 0)):
+            lat, lon = home_lat, home_lon
+        if not (isinstance(lat, (int, float)) and isinstance(lon, (int, float))):
+            raise MissionError(f"{where}.params[4:6]: latitude/longitude missing")
+        north, east = ned_from_global(float(lat), float(lon), home_lat, home_lon)
+        if isinstance(yaw, (int, float)) and math.isfinite(yaw):
+            yaw_deg = float(yaw)     # a null (NaN) yaw keeps the previous heading
+        waypoints.append(Waypoint(
+            pos_ned_m=(north, east, down), yaw_deg=yaw_deg,
+            hold_s=float(hold_s) if isinstance(hold_s, (int, float)) else 0.0,
+            speed_mps=speed if waypoints else 0.0))
+    if not waypoints:
+        raise MissionError(f"mission {source}: no waypoint items")
+    name = Path(source).stem
+    return _validated(Mission(name=name, waypoints=tuple(waypoints), source=source))
+
+
+# --- reference trajectory -------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    x_ref: np.ndarray
+    """(6,) reference state (pos_ned_m, vel_ned_mps)."""
+    yaw_rad: float
+    waypoint_index: int
+    """Index of the waypoint the reference is heading to or holding at."""
+
+
+class MissionReference:
+    """The mission's reference as a pure function of mission time t_s (0 = at the start
+    waypoint), with positions offset by `origin_ned_m` (the takeoff point in the vehicle's local
+    frame)."""
+
+    def __init__(self, mission: Mission, origin_ned_m: np.ndarray | tuple[float, float, float]):
+        self.mission = mission
+        self.origin_ned_m = np.asarray(origin_ned_m, dtype=float)
+        # Each segment: (t_start_s, t_arrive_s, t_end_s, from_pos, to_pos, waypoint index)
+        self._segments: list[tuple[float, float, float, np.ndarray, np.ndarray, int]] = []
+        t = 0.0
+        prev = np.asarray(mission.start.pos_ned_m, dtype=float)
+        for i, wp in enumerate(mission.waypoints):
+            to = np.asarray(wp.pos_ned_m, dtype=float)
+            dist = float(np.linalg.norm(to - prev))
+            transit = dist / wp.speed_mps if wp.speed_mps > 0.0 else 0.0
+            self._segments.append((t, t + transit, t + transit + wp.hold_s, prev, to, i))
+            t += transit + wp.hold_s
+            prev = to
+        self.duration_s = t
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """Reference at mission time `t_s` (clamped to [0, duration])."""
+        seg = self._segments[-1]
+        for s in self._segments:
+            if t_s < s[2]:
+                seg = s
+                break
+        t0, t_arrive, _, a, b, i = seg
+        yaw = math.radians(self.mission.waypoints[i].yaw_deg)
+        if t_s < t_arrive:
+            frac = max(0.0, (t_s - t0) / (t_arrive - t0))
+            vel = (b - a) / (t_arrive - t0)
+            pos = a + frac * (b - a)
+        else:
+            vel = np.zeros(3)
+            pos = b
+        return ReferenceSample(np.concatenate([pos + self.origin_ned_m, vel]), yaw, i)
+
+    def horizon(self, t_s: float, ts_s: float, steps: int) -> np.ndarray:
+        """(steps, 6) reference states at t_s + k * ts_s, k = 0..steps-1 (reference preview)."""
+        return np.stack([self.sample(t_s + k * ts_s).x_ref for k in range(steps)])
+
+
+def ramp_reference(from_ned_m: np.ndarray, to_ned_m: np.ndarray, speed_mps: float,
+                   t_s: float) -> np.ndarray:
+    """(6,) reference moving from `from_ned_m` to `to_ned_m` at `speed_mps`, at time t_s after
+    it set off (clamped at the target). Used for the climb to the start and the descent."""
+    a, b = np.asarray(from_ned_m, float), np.asarray(to_ned_m, float)
+    dist = float(np.linalg.norm(b - a))
+    if dist < 1e-9 or speed_mps <= 0.0:
+        return np.concatenate([b, np.zeros(3)])
+    travel = dist / speed_mps
+    if t_s >= travel:
+        return np.concatenate([b, np.zeros(3)])
+    t = max(t_s, 0.0)
+    direction = (b - a) / dist
+    return np.concatenate([a + direction * speed_mps * t, direction * speed_mps])

@@ -1,0 +1,131 @@
+"""Baselines with the MPC's interface: saturated LQR and a PX4-style cascaded PID."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.controllers import ControlOutput, check_step_inputs, clip_input
+from companion.invariant import lqr
+from companion.model import GRAVITY_MPS2, linear_model
+from companion.tuning import Tuning, TuningError, field_path
+
+
+def saturated_lqr(k: np.ndarray, x: np.ndarray, x_s: np.ndarray, u_s: np.ndarray, u_prev: np.ndarray,
+                  tuning: Tuning) -> np.ndarray:
+    """``u_s - K (x - x_s)`` clipped to the rate band around ``u_prev`` and the input bounds."""
+    return clip_input(u_s - k @ (x - x_s), u_prev, tuning)
+
+
+class LqrController:
+    """Infinite-horizon LQR (same Q, R as the MPC, designed at ``control_dt_s``), saturated."""
+
+    def __init__(self, tuning: Tuning) -> None:
+        self.tuning = tuning
+        model = linear_model(tuning.mass_kg, tuning.control_dt_s, tuning.discretisation)
+        try:
+            self.k = lqr(model.a, model.b, tuning.q, tuning.r).k
+        except ValueError as exc:
+            raise TuningError(f"{field_path('state_cost_q')}: {exc}") from None
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
+        """``u = sat(-K (x - r_0))``."""
+        x, reference, u_prev = check_step_inputs(x, reference, u_prev)
+        u = saturated_lqr(self.k, x, reference[0], np.zeros(3), u_prev, self.tuning)
+        return ControlOutput(u=u, status="lqr", fallback=False)
+
+
+class PidController:
+    """Cascaded P-position / PID-velocity controller in the manner of PX4's mc_pos_control.
+
+    Position error -> velocity setpoint (MPC_XY_P, MPC_Z_P, velocity limits, reference velocity
+    as feed-forward); velocity error -> acceleration setpoint (P, I, D on the measured
+    acceleration, here the finite difference of the velocity); acceleration -> body z axis with
+    PX4's tilt limit and a collective thrust. Anti-windup as PX4: tracking anti-windup
+    horizontally (gain 2 / MPC_XY_VEL_P_ACC), integration stopped vertically while the thrust
+    saturates in the direction of the error, |vertical integral| <= g. The output is then
+    clipped to the same input and rate bounds as every controller here.
+    """
+
+    def __init__(self, tuning: Tuning) -> None:
+        self.tuning = tuning
+        t = tuning
+        self._pos_p = np.array([t.pid_xy_pos_p_per_s] * 2 + [t.pid_z_pos_p_per_s])
+        self._vel_p = np.array([t.pid_xy_vel_p_per_s] * 2 + [t.pid_z_vel_p_per_s])
+        self._vel_i = np.array([t.pid_xy_vel_i_per_s2] * 2 + [t.pid_z_vel_i_per_s2])
+        self._vel_d = np.array([t.pid_xy_vel_d] * 2 + [t.pid_z_vel_d])
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the integrator and the derivative memory."""
+        self._vel_int = np.zeros(3)
+        self._vel_last: np.ndarray | None = None
+
+    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
+        """One PX4-style position-control update over ``control_dt_s``."""
+        x, reference, u_prev = check_step_inputs(x, reference, u_prev)
+        t, dt = self.tuning, self.tuning.control_dt_s
+        pos, vel = x[:3], x[3:]
+        vel_dot = np.zeros(3) if self._vel_last is None else (vel - self._vel_last) / dt
+        self._vel_last = vel.copy()
+        # P position -> velocity setpoint (position part prioritised over feed-forward, as PX4)
+        vel_sp_pos = (reference[0, :3] - pos) * self._pos_p
+        vel_sp = vel_sp_pos + reference[0, 3:]
+        vel_sp[:2] = _constrain_xy(vel_sp_pos[:2], reference[0, 3:5], t.pid_xy_vel_max_mps)
+        vel_sp[2] = min(max(vel_sp[2], -t.pid_z_vel_max_up_mps), t.pid_z_vel_max_down_mps)
+        # PID velocity -> acceleration setpoint
+        vel_err = vel_sp - vel
+        acc_sp = vel_err * self._vel_p + self._vel_int - vel_dot * self._vel_d
+        u_wanted = _acceleration_to_input(acc_sp, t.mass_kg, math.radians(t.pid_tilt_max_deg))
+        u = clip_input(u_wanted, u_prev, t)
+        # anti-windup
+        if (u[2] >= t.u_max[2] and vel_err[2] <= 0.0) or (u[2] <= t.u_min[2] and vel_err[2] >= 0.0):
+            vel_err[2] = 0.0  # thrust saturated in the direction the error asks for
+        produced_xy = _horizontal_acceleration(u, t.mass_kg)
+        acc_xy = acc_sp[:2]
+        limited_xy = produced_xy if acc_xy @ acc_xy > produced_xy @ produced_xy else acc_xy
+        vel_err[:2] -= (2.0 / self._vel_p[0]) * (acc_xy - limited_xy)
+        self._vel_int += vel_err * self._vel_i * dt
+        self._vel_int[2] = min(abs(self._vel_int[2]), GRAVITY_MPS2) * math.copysign(1.0, self._vel_int[2])
+        return ControlOutput(u=u, status="pid", fallback=False)
+
+
+def _constrain_xy(v_pos: np.ndarray, v_ff: np.ndarray, v_max: float) -> np.ndarray:
+    """PX4's ControlMath::constrainXY: keep the position part, add as much feed-forward as fits."""
+    total = v_pos + v_ff
+    if np.linalg.norm(total) <= v_max:
+        return total
+    if np.linalg.norm(v_pos) >= v_max:
+        return v_pos / np.linalg.norm(v_pos) * v_max
+    # largest s in [0, 1] with |v_pos + s v_ff| = v_max
+    a, b, c = v_ff @ v_ff, 2 * v_pos @ v_ff, v_pos @ v_pos - v_max**2
+    s = (-b + math.sqrt(max(b * b - 4 * a * c, 0.0))) / (2 * a)
+    return v_pos + s * v_ff
+
+
+def _acceleration_to_input(acc_sp_ned: np.ndarray, mass_kg: float, tilt_max_rad: float) -> np.ndarray:
+    """PX4's acceleration control: body z from (-a_n, -a_e, g) with the tilt limited, then
+    ``(roll, pitch)`` of that body z at zero yaw and ``dc = -m a_d`` (the tilt compensation
+    is applied later by the setpoint conversion)."""
+    body_z = np.array([-acc_sp_ned[0], -acc_sp_ned[1], GRAVITY_MPS2])
+    body_z /= np.linalg.norm(body_z)
+    tilt = math.acos(min(1.0, body_z[2]))
+    if tilt > tilt_max_rad:
+        horizontal = body_z[:2] / np.linalg.norm(body_z[:2])
+        body_z = np.array([*(horizontal * math.sin(tilt_max_rad)), math.cos(tilt_max_rad)])
+    # body_z = R(roll, pitch, 0)[:, 2] = (cos roll sin pitch, -sin roll, cos roll cos pitch)
+    roll = math.asin(max(-1.0, min(1.0, -body_z[1])))
+    pitch = math.atan2(body_z[0], body_z[2])
+    return np.array([roll, pitch, -mass_kg * acc_sp_ned[2]])
+
+
+def _horizontal_acceleration(u: np.ndarray, mass_kg: float) -> np.ndarray:
+    """Horizontal NED acceleration (m/s^2) that ``u`` produces with tilt-compensated thrust."""
+    roll, pitch, dc = u
+    thrust_n = (mass_kg * GRAVITY_MPS2 + dc) / (math.cos(roll) * math.cos(pitch))
+    body_z = np.array([math.cos(roll) * math.sin(pitch), -math.sin(roll)])
+    return -thrust_n * body_z / mass_kg

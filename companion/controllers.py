@@ -1,0 +1,109 @@
+"""The controller interface shared by the MPC and the baselines, and a factory.
+
+Every controller maps ``(x, reference, u_prev)`` to a :class:`ControlOutput` whose ``u`` is
+always finite and inside the input bounds of the tuning. ``step`` is called once per
+``tuning.control_dt_s``; ``reference`` rows are reference states at ``t + k * tuning.ts_s``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from companion.model import INPUT_SIZE, STATE_SIZE
+from companion.tuning import Tuning
+
+CONTROLLER_NAMES = ("mpc", "mpc-offset-free", "lqr", "pid")
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One control decision."""
+
+    u: np.ndarray
+    """(roll_rad, pitch_rad, dc_n): finite and inside the input bounds."""
+    status: str
+    """``"optimal"``, ``"optimal-inaccurate"``, ``"relaxed: ..."``, ``"fallback: <reason>"``, ``"lqr"``, ``"pid"``."""
+    fallback: bool
+    """True when the MPC could not be used and the saturated LQR law decided."""
+    iterations: int = 0
+    """Solver iterations (0 for the baselines)."""
+    predicted_x: np.ndarray | None = None
+    """(N+1, 6) predicted states, NED (MPC only, None on fallback)."""
+    disturbance_mps2: np.ndarray | None = None
+    """Observer's acceleration disturbance estimate, NED (m/s^2) (offset-free only)."""
+
+
+class Controller(Protocol):
+    """What the flight loop calls."""
+
+    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
+        """Next input from the measured state (6,), reference (6,) or (H, 6) and last applied input (3,)."""
+        ...
+
+    def reset(self) -> None:
+        """Forget all internal state (integrators, estimates, warm start)."""
+        ...
+
+
+def make_controller(name: str, tuning: Tuning) -> Controller:
+    """``"mpc"`` | ``"mpc-offset-free"`` | ``"lqr"`` | ``"pid"`` built from ``tuning``.
+
+    Raises ValueError for an unknown name and TuningError for a tuning the controller cannot use
+    (e.g. a terminal set that cannot be reached within the horizon).
+    """
+    from companion.baselines import LqrController, PidController
+    from companion.mpc import MpcController
+
+    if name == "mpc":
+        return MpcController(tuning, offset_free=False)
+    if name == "mpc-offset-free":
+        return MpcController(tuning, offset_free=True)
+    if name == "lqr":
+        return LqrController(tuning)
+    if name == "pid":
+        return PidController(tuning)
+    raise ValueError(f"unknown controller {name!r} (expected one of {', '.join(CONTROLLER_NAMES)})")
+
+
+def check_step_inputs(x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validated float copies of the ``step`` arguments; ValueError names the bad one."""
+    x = np.array(x, dtype=float)
+    reference = np.array(reference, dtype=float)
+    u_prev = np.array(u_prev, dtype=float)
+    if x.shape != (STATE_SIZE,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"x: expected 6 finite numbers, got {x!r}")
+    if reference.ndim == 1:
+        reference = reference[None, :]
+    if reference.ndim != 2 or reference.shape[1] != STATE_SIZE or reference.shape[0] < 1:
+        raise ValueError(f"reference: expected shape (6,) or (H, 6), got {reference.shape}")
+    if not np.all(np.isfinite(reference)):
+        raise ValueError("reference: must be finite")
+    if u_prev.shape != (INPUT_SIZE,) or not np.all(np.isfinite(u_prev)):
+        raise ValueError(f"u_prev: expected 3 finite numbers, got {u_prev!r}")
+    return x, reference, u_prev
+
+
+def reference_rows(reference: np.ndarray, count: int) -> np.ndarray:
+    """The first ``count`` rows of ``reference`` (H, 6), padded with its last row."""
+    if reference.shape[0] >= count:
+        return reference[:count]
+    pad = np.repeat(reference[-1:], count - reference.shape[0], axis=0)
+    return np.vstack([reference, pad])
+
+
+def clip_input(u: np.ndarray, u_prev: np.ndarray, tuning: Tuning) -> np.ndarray:
+    """``u`` clipped to the rate band around ``u_prev`` (over control_dt_s) and then to the bounds."""
+    lo, hi = first_move_bounds(u_prev, tuning)
+    return np.clip(np.nan_to_num(u, nan=0.0), lo, hi)
+
+
+def first_move_bounds(u_prev: np.ndarray, tuning: Tuning) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds on the next input: the input bounds intersected with the rate band around
+    ``u_prev`` (itself clipped into the bounds, so the band is never empty)."""
+    u_min, u_max = tuning.u_min, tuning.u_max
+    anchor = np.clip(u_prev, u_min, u_max)
+    du = tuning.u_rate_max_per_s * tuning.control_dt_s
+    return np.maximum(u_min, anchor - du), np.minimum(u_max, anchor + du)

@@ -1,0 +1,93 @@
+"""Eq. (1) of the paper in PX4's NED frame, and its discretisation.
+
+State ``x = (pos_n_m, pos_e_m, pos_d_m, vel_n_mps, vel_e_mps, vel_d_mps)``, input
+``u = (roll_rad, pitch_rad, dc_n)`` with ``dc_n`` the total rotor thrust minus the weight (N,
+> 0 accelerates up). Linearised about hover at zero yaw, body FRD thrust ``[0, 0, -T]``:
+
+* pitch up (``pitch_rad > 0``) tilts the thrust backwards: ``dvel_n/dt = -g * pitch_rad``
+  (nose down accelerates north);
+* right roll (``roll_rad > 0``) tilts it to the right: ``dvel_e/dt = +g * roll_rad``;
+* more thrust accelerates up, i.e. towards -down: ``dvel_d/dt = -dc_n / mass_kg``.
+
+The paper's axes are z-up with the opposite roll sign; these are the same physics in NED.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.linalg import expm
+
+GRAVITY_MPS2 = 9.80665
+"""Standard gravity, as PX4's ``CONSTANTS_ONE_G``."""
+
+STATE_SIZE = 6
+INPUT_SIZE = 3
+
+Discretisation = Literal["euler", "zoh"]
+
+
+@dataclass(frozen=True)
+class LinearModel:
+    """Discrete model ``x[k+1] = A x[k] + B u[k] + Bd d[k]`` over one step of ``dt_s``.
+
+    ``d`` is an acceleration disturbance in NED (m/s^2), e.g. a wind force divided by the mass.
+    """
+
+    a: np.ndarray  # (6, 6)
+    b: np.ndarray  # (6, 3)
+    bd: np.ndarray  # (6, 3)
+    dt_s: float
+    mass_kg: float
+    method: Discretisation
+
+
+def continuous_matrices(mass_kg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(Ac, Bc, Bdc)`` of ``dx/dt = Ac x + Bc u + Bdc d`` in NED (see the module docstring)."""
+    if not mass_kg > 0.0:
+        raise ValueError(f"mass_kg must be > 0, got {mass_kg!r}")
+    ac = np.zeros((STATE_SIZE, STATE_SIZE))
+    ac[0:3, 3:6] = np.eye(3)
+    bc = np.zeros((STATE_SIZE, INPUT_SIZE))
+    bc[3, 1] = -GRAVITY_MPS2  # pitch -> north
+    bc[4, 0] = GRAVITY_MPS2  # roll -> east
+    bc[5, 2] = -1.0 / mass_kg  # dc -> down
+    bdc = np.zeros((STATE_SIZE, 3))
+    bdc[3:6, :] = np.eye(3)
+    return ac, bc, bdc
+
+
+def discretise(
+    ac: np.ndarray, bc: np.ndarray, dt_s: float, method: Discretisation = "euler"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Discretise ``(Ac, Bc)`` over ``dt_s``: forward Euler (the paper) or exact zero-order hold."""
+    if not dt_s > 0.0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+    n, m = bc.shape
+    if method == "euler":
+        return np.eye(n) + dt_s * ac, dt_s * bc
+    if method == "zoh":
+        block = np.zeros((n + m, n + m))
+        block[:n, :n] = ac
+        block[:n, n:] = bc
+        phi = expm(block * dt_s)
+        return phi[:n, :n], phi[:n, n:]
+    raise ValueError(f"unknown discretisation {method!r} (expected 'euler' or 'zoh')")
+
+
+def linear_model(mass_kg: float, dt_s: float, method: Discretisation = "euler") -> LinearModel:
+    """The discrete NED model of Eq. (1) for a vehicle of ``mass_kg`` over ``dt_s``."""
+    ac, bc, bdc = continuous_matrices(mass_kg)
+    a, b = discretise(ac, bc, dt_s, method)
+    _, bd = discretise(ac, bdc, dt_s, method)
+    return LinearModel(a=a, b=b, bd=bd, dt_s=float(dt_s), mass_kg=float(mass_kg), method=method)
+
+
+def step(model: LinearModel, x: np.ndarray, u: np.ndarray, d_mps2: np.ndarray | None = None) -> np.ndarray:
+    """One step of the discrete model from ``x`` with input ``u`` and disturbance ``d_mps2``."""
+    x_next = model.a @ np.asarray(x, float) + model.b @ np.asarray(u, float)
+    if d_mps2 is not None:
+        x_next = x_next + model.bd @ np.asarray(d_mps2, float)
+    return x_next

@@ -1,0 +1,264 @@
+"""The paper's CFTOC (Eq. 2) as a sparse QP solved by OSQP, built once and updated each step.
+
+Decision vector ``z = [x_0 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N, s_T]``:
+
+    min  sum_{k<N} (x_k - xs_k)' Q (x_k - xs_k) + (u_k - us_k)' R (u_k - us_k)
+         + (x_N - xs_N)' P_inf (x_N - xs_N) + rho_x sum_k s_k + rho_T s_T        (halved for OSQP)
+    s.t. x_0 = x(t);  x_{k+1} = A x_k + B u_k + Bd d                  (d = 0 without observer)
+         u_min <= u_k <= u_max                                          (hard)
+         |u_0 - u_prev| <= rate * control_dt_s;  |u_{k+1} - u_k| <= rate * ts_s   (hard)
+         |x_k| <= x_max + s_k,  s_k >= 0,  k = 1..N                     (soft, exact penalty)
+         H (x_N - xs_N) <= h + s_T;  |u_s - K (x_N - xs_N) - u_{N-1}| <= rate * ts_s + s_T
+         s_T = 0 (hard terminal set) or s_T >= 0 (soft)
+
+``xs_k, us_k`` are the reference rows (and u_s = 0) for the plain MPC, or the steady-state
+targets that cancel the estimated disturbance for the offset-free MPC. Only ``q``, ``l`` and
+``u`` change between steps; OSQP warm-starts from the previous solution.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from companion.baselines import saturated_lqr
+from companion.controllers import ControlOutput, check_step_inputs, first_move_bounds, reference_rows
+from companion.invariant import (Polytope, cached_maximal_invariant_set, closed_loop_constraints, lqr,
+                                 InvariantSetError)
+from companion.model import INPUT_SIZE as NU, STATE_SIZE as NX, linear_model
+from companion.observer import DisturbanceObserver, TargetCalculator
+from companion.tuning import Tuning, TuningError, field_path
+
+_SLACK_QUADRATIC = 1.0  # small quadratic weight on the slacks, for OSQP's conditioning
+_INF = np.inf
+_S = osqp.SolverStatus
+REACHABILITY_STEP_M = 1.0
+"""A hard terminal set must be reachable from rest this far from the reference (m, per axis)."""
+
+
+class MpcController:
+    """The paper's MPC (``offset_free=False``) or its offset-free extension (``True``)."""
+
+    def __init__(self, tuning: Tuning, *, offset_free: bool = False) -> None:
+        self.tuning = tuning
+        self.offset_free = offset_free
+        self.horizon = n = tuning.horizon_steps
+        self.model = linear_model(tuning.mass_kg, tuning.ts_s, tuning.discretisation)
+        try:
+            self.lqr = lqr(self.model.a, self.model.b, tuning.q, tuning.r)
+            control_model = linear_model(tuning.mass_kg, tuning.control_dt_s, tuning.discretisation)
+            self._fallback_k = lqr(control_model.a, control_model.b, tuning.q, tuning.r).k
+        except ValueError as exc:
+            raise TuningError(f"{field_path('state_cost_q')}: {exc}") from None
+        self.terminal_set: Polytope | None = None
+        if tuning.terminal_set != "none":
+            f_mat, f_vec = closed_loop_constraints(
+                self.lqr.k, self.lqr.a_cl, tuning.x_max, tuning.u_min, tuning.u_max,
+                tuning.u_rate_max_per_s * tuning.ts_s)
+            try:
+                self.terminal_set = cached_maximal_invariant_set(self.lqr.a_cl, f_mat, f_vec)
+            except InvariantSetError as exc:
+                raise TuningError(f"{field_path('terminal_set')}: {exc}") from None
+        self._observer = DisturbanceObserver(tuning) if offset_free else None
+        self._targets = TargetCalculator(self.model)
+        self._build()
+        if self.terminal_set is not None and tuning.terminal_set == "hard":
+            self._check_terminal_reachable()
+        self.reset()
+
+    # -- problem layout ------------------------------------------------------------------------
+    def _build(self) -> None:
+        t, n = self.tuning, self.horizon
+        a, b = self.model.a, self.model.b
+        self._ix = 0
+        self._iu = NX * (n + 1)
+        self._is = self._iu + NU * n
+        self._it = self._is + n
+        nz = self._it + 1
+        # cost
+        q, r, p = t.q, t.r, self.lqr.p
+        blocks = [q] * n + [p] + [r] * n
+        self._p_mat = sp.block_diag(blocks + [sp.eye(n + 1) * _SLACK_QUADRATIC], format="csc")
+        # constraints
+        rows, lo, hi = [], [], []
+
+        def add(mat, l, u):
+            rows.append(sp.csr_matrix(mat))
+            lo.append(np.broadcast_to(l, mat.shape[0]).astype(float))
+            hi.append(np.broadcast_to(u, mat.shape[0]).astype(float))
+
+        def sel(start: int, size: int) -> sp.csr_matrix:
+            return sp.csr_matrix((np.ones(size), (np.arange(size), start + np.arange(size))), shape=(size, nz))
+
+        # dynamics: x_0 = x;  x_{k+1} - A x_k - B u_k = c
+        dyn = sp.lil_matrix((NX * (n + 1), nz))
+        dyn[0:NX, 0:NX] = np.eye(NX)
+        for k in range(n):
+            r0 = NX * (k + 1)
+            dyn[r0:r0 + NX, NX * (k + 1):NX * (k + 2)] = np.eye(NX)
+            dyn[r0:r0 + NX, NX * k:NX * (k + 1)] = -a
+            dyn[r0:r0 + NX, self._iu + NU * k:self._iu + NU * (k + 1)] = -b
+        self._row_dyn = 0
+        add(dyn.tocsr(), 0.0, 0.0)
+        # input bounds (row block of u_0 also carries the first-move rate bound)
+        self._row_u = sum(m.shape[0] for m in rows)
+        add(sel(self._iu, NU * n), np.tile(t.u_min, n), np.tile(t.u_max, n))
+        # input rate between predicted moves
+        du = t.u_rate_max_per_s * t.ts_s
+        if n > 1:
+            diff = sel(self._iu + NU, NU * (n - 1)) - sel(self._iu, NU * (n - 1))
+            add(diff, np.tile(-du, n - 1), np.tile(du, n - 1))
+        # soft state bounds, one slack per stage: x_k + s_k >= -x_max, x_k - s_k <= x_max
+        xs = sel(NX, NX * n)
+        slack_cols = sp.csr_matrix((np.ones(NX * n), (np.arange(NX * n), self._is + np.repeat(np.arange(n), NX))),
+                                   shape=(NX * n, nz))
+        add(xs + slack_cols, np.tile(-t.x_max, n), _INF)
+        add(xs - slack_cols, -_INF, np.tile(t.x_max, n))
+        # slack signs; s_T's upper bound is 0 for a hard terminal set
+        self._row_slack = sum(m.shape[0] for m in rows)
+        add(sel(self._is, n + 1), 0.0, _INF)
+        self._row_terminal = sum(m.shape[0] for m in rows)
+        if self.terminal_set is not None:
+            hm = self.terminal_set.h_mat
+            xn = sel(NX * n, NX)
+            s_t = sel(self._it, 1)
+            add(sp.csr_matrix(hm) @ xn - sp.csr_matrix(np.ones((hm.shape[0], 1))) @ s_t, -_INF, 0.0)
+            # terminal rate: -K x_N - u_{N-1}, softened by s_T like the set itself
+            kx = -sp.csr_matrix(self.lqr.k) @ xn - sel(self._iu + NU * (n - 1), NU)
+            ones = sp.csr_matrix(np.ones((NU, 1))) @ s_t
+            add(kx + ones, -_INF, _INF)
+            add(kx - ones, -_INF, _INF)
+        self._a_mat = sp.vstack(rows, format="csc")
+        self._l = np.concatenate(lo)
+        self._u = np.concatenate(hi)
+        self._q = np.zeros(nz)
+        self._q[self._is:self._it] = t.state_slack_penalty
+        self._q[self._it] = t.terminal_slack_penalty
+        if self.terminal_set is None or t.terminal_set == "hard":
+            self._u[self._row_slack + n] = 0.0
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            self._p_mat, self._q, self._a_mat, self._l, self._u, verbose=False,
+            warm_starting=True, polishing=t.osqp_polish, eps_abs=t.osqp_eps_abs,
+            eps_rel=t.osqp_eps_rel, max_iter=t.osqp_max_iter,
+            check_termination=t.osqp_check_termination, time_limit=t.time_budget_s,
+            adaptive_rho=True, adaptive_rho_interval=25)
+
+    @property
+    def variable_count(self) -> int:
+        """Number of QP variables."""
+        return self._q.size
+
+    @property
+    def constraint_count(self) -> int:
+        """Number of QP constraint rows."""
+        return self._l.size
+
+    # -- per-step vector updates ---------------------------------------------------------------
+    def _set_vectors(self, x0: np.ndarray, u_prev: np.ndarray, x_s: np.ndarray, u_s: np.ndarray,
+                     d_mps2: np.ndarray) -> None:
+        t, n = self.tuning, self.horizon
+        q, r, p = t.q, t.r, self.lqr.p
+        self._q[:NX * n] = -(x_s[:n] @ q).ravel()
+        self._q[NX * n:NX * (n + 1)] = -p @ x_s[n]
+        self._q[self._iu:self._is] = -(u_s[:n] @ r).ravel()
+        c = self.model.bd @ d_mps2
+        self._l[:NX] = self._u[:NX] = x0
+        self._l[NX:NX * (n + 1)] = self._u[NX:NX * (n + 1)] = np.tile(c, n)
+        lo, hi = first_move_bounds(u_prev, t)
+        self._l[self._row_u:self._row_u + NU] = lo
+        self._u[self._row_u:self._row_u + NU] = hi
+        if self.terminal_set is not None:
+            row = self._row_terminal
+            m = self.terminal_set.facets
+            self._u[row:row + m] = self.terminal_set.h_vec + self.terminal_set.h_mat @ x_s[n]
+            du = t.u_rate_max_per_s * t.ts_s
+            offset = -self.lqr.k @ x_s[n] - u_s[n]  # -K x_N - u_{N-1} = offset + (u_N - u_{N-1})
+            self._u[row + m:row + m + NU] = np.full(NU, _INF)
+            self._l[row + m:row + m + NU] = offset - du
+            self._u[row + m + NU:row + m + 2 * NU] = offset + du
+            self._l[row + m + NU:row + m + 2 * NU] = -_INF
+        self._solver.update(q=self._q, l=self._l, u=self._u)
+
+    def _set_terminal_slack_upper(self, value: float) -> None:
+        self._u[self._row_slack + self.horizon] = value
+        self._solver.update(u=self._u)
+
+    # -- public API ----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the observer estimate and the warm start."""
+        if self._observer is not None:
+            self._observer.reset()
+        self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._l.size))
+
+    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
+        """Solve the CFTOC from ``x`` towards ``reference`` (rows at ``t + k ts_s``)."""
+        x, reference, u_prev = check_step_inputs(x, reference, u_prev)
+        n = self.horizon
+        rows = reference_rows(reference, n + 1)
+        d = np.zeros(3)
+        if self._observer is not None:
+            self._observer.update(x, u_prev)
+            d = self._observer.disturbance_mps2
+            x_s, u_s = self._targets.targets(rows, d)
+        else:
+            x_s, u_s = rows, np.zeros((n + 1, NU))
+        self._set_vectors(x, u_prev, x_s, u_s, d)
+        disturbance = d.copy() if self._observer is not None else None
+        try:
+            res = self._solver.solve(raise_error=False)
+            status_val, iterations = res.info.status_val, res.info.iter
+            relaxed = False
+            if status_val in (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE) \
+                    and self.terminal_set is not None and self.tuning.terminal_set == "hard":
+                self._set_terminal_slack_upper(_INF)
+                try:
+                    res = self._solver.solve(raise_error=False)
+                finally:
+                    self._set_terminal_slack_upper(0.0)
+                status_val, iterations = res.info.status_val, iterations + res.info.iter
+                relaxed = True
+        except Exception as exc:  # OSQP raises on internal errors: never let them reach the loop
+            return self._fallback(x, x_s, u_s, u_prev, f"solver error {exc!r}", 0, disturbance)
+        if status_val not in (_S.OSQP_SOLVED, _S.OSQP_SOLVED_INACCURATE) or res.x is None \
+                or not np.all(np.isfinite(res.x)):
+            return self._fallback(x, x_s, u_s, u_prev, res.info.status, iterations, disturbance)
+        lo, hi = first_move_bounds(u_prev, self.tuning)
+        u = np.clip(res.x[self._iu:self._iu + NU], lo, hi)
+        status = "optimal" if status_val == _S.OSQP_SOLVED else "optimal-inaccurate"
+        if relaxed:
+            status = "relaxed: terminal set unreachable"
+        return ControlOutput(u=u, status=status, fallback=False, iterations=int(iterations),
+                             predicted_x=res.x[:NX * (n + 1)].reshape(n + 1, NX).copy(),
+                             disturbance_mps2=disturbance)
+
+    def _fallback(self, x, x_s, u_s, u_prev, reason: str, iterations: int, disturbance) -> ControlOutput:
+        u = saturated_lqr(self._fallback_k, x, x_s[0], u_s[0], u_prev, self.tuning)
+        return ControlOutput(u=u, status=f"fallback: {reason}", fallback=True, iterations=int(iterations),
+                             predicted_x=None, disturbance_mps2=disturbance)
+
+    def terminal_contains(self, x_n: np.ndarray, x_s: np.ndarray, tol: float = 1e-6) -> bool:
+        """True if ``x_n`` lies in O_inf around the steady state ``x_s`` (always True without a set)."""
+        if self.terminal_set is None:
+            return True
+        return self.terminal_set.contains(np.asarray(x_n) - np.asarray(x_s), tol)
+
+    def _check_terminal_reachable(self) -> None:
+        """The hard terminal set must be reachable within the horizon in the paper's manoeuvre:
+        from hover at rest 1 m from the reference on every axis (all eight sign combinations)."""
+        try:
+            for signs in np.ndindex(2, 2, 2):
+                x0 = np.concatenate([REACHABILITY_STEP_M * (2 * np.array(signs) - 1), np.zeros(3)])
+                self._set_vectors(x0, np.zeros(NU), np.zeros((self.horizon + 1, NX)),
+                                  np.zeros((self.horizon + 1, NU)), np.zeros(3))
+                res = self._solver.solve(raise_error=False)
+                if res.info.status_val in (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE):
+                    raise TuningError(
+                        f"{field_path('terminal_set')}: O_inf cannot be reached in {self.horizon} steps "
+                        f"of {self.tuning.ts_s} s from rest {REACHABILITY_STEP_M} m away on each axis; "
+                        f"raise mpc.horizon_steps or the limits.*_rate_max, or use terminal_set = \"soft\"")
+        finally:
+            self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._l.size))

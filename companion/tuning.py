@@ -1,0 +1,348 @@
+"""Controller tuning: one frozen dataclass, loaded from TOML profiles.
+
+A tuning file has the tables ``[vehicle]``, ``[model]``, ``[mpc]``, ``[limits]``, ``[observer]``,
+``[solver]`` and ``[pid]``; every key is a field of :class:`Tuning` (units in the name). Missing
+keys keep the defaults of :class:`Tuning`, which are exactly ``profiles/default.toml``. Errors name
+the field as ``table.key``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.model import GRAVITY_MPS2
+
+PROFILE_NAMES = ("default", "paper")
+TERMINAL_SET_MODES = ("hard", "soft", "none")
+DISCRETISATIONS = ("euler", "zoh")
+
+
+class TuningError(ValueError):
+    """A tuning value is wrong; the message starts with ``table.key:``."""
+
+
+def _diag(*values: float) -> tuple[tuple[float, ...], ...]:
+    n = len(values)
+    return tuple(tuple(float(values[i]) if i == j else 0.0 for j in range(n)) for i in range(n))
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """Everything the controllers need. Frames: NED; inputs ``(roll_rad, pitch_rad, dc_n)``."""
+
+    # [vehicle]
+    mass_kg: float = 1.0
+    """Vehicle mass (kg)."""
+    rotor_count: int = 4
+    """Number of rotors."""
+    rotor_thrust_max_n: float = 5.0
+    """Maximum thrust of one rotor (N)."""
+
+    # [model]
+    ts_s: float = 0.1
+    """Prediction step of the MPC (s); the paper's Ts."""
+    control_dt_s: float = 0.05
+    """Period at which ``Controller.step`` is called (s); observers are discretised with it."""
+    discretisation: str = "euler"
+    """``"euler"`` (the paper) or ``"zoh"`` (exact zero-order hold)."""
+
+    # [mpc]
+    horizon_steps: int = 20
+    """Prediction horizon N (steps of ``ts_s``)."""
+    state_cost_q: tuple[tuple[float, ...], ...] = _diag(60.0, 60.0, 60.0, 2.0, 2.0, 2.0)
+    """Stage cost Q on ``x - x_ref`` (1/m^2 on positions, s^2/m^2 on velocities), 6x6 PSD."""
+    input_cost_r: tuple[tuple[float, ...], ...] = _diag(1.0, 1.0, 0.1)
+    """Stage cost R on ``u - u_s`` (1/rad^2 on angles, 1/N^2 on dc), 3x3 PD."""
+    terminal_set: str = "hard"
+    """Terminal constraint x_N in O_inf: ``"hard"``, ``"soft"`` (exact-penalty slack) or ``"none"``."""
+    state_slack_penalty: float = 1.0e4
+    """Exact-penalty weight on the largest state-constraint violation of each stage (per m or m/s)."""
+    terminal_slack_penalty: float = 1.0e4
+    """Exact-penalty weight on the terminal-set violation when ``terminal_set = "soft"``."""
+
+    # [limits]
+    pos_abs_max_m: float = 1000.0
+    """|pos_n|, |pos_e|, |pos_d| bound (m), soft."""
+    vel_abs_max_mps: float = 2.0
+    """|vel| bound per axis (m/s), soft."""
+    tilt_abs_max_deg: float = 30.0
+    """|roll|, |pitch| bound (deg), hard."""
+    dc_abs_max_n: float = 50.0
+    """|dc| bound (N), hard, intersected with what the rotors can do."""
+    tilt_rate_max_degps: float = 200.0
+    """Input-rate bound on roll and pitch (deg/s), hard."""
+    dc_rate_max_nps: float = 40.0
+    """Input-rate bound on dc (N/s), hard."""
+
+    # [observer]
+    observer_pos_noise_m: float = 0.02
+    """Position measurement noise std (m)."""
+    observer_vel_noise_mps: float = 0.05
+    """Velocity measurement noise std (m/s)."""
+    observer_accel_noise_mps2: float = 0.2
+    """Unmodelled acceleration noise std entering the velocity (m/s^2)."""
+    observer_disturbance_rate_mps3: float = 1.0
+    """Random-walk rate of the acceleration disturbance (m/s^3, std per sqrt(s))."""
+
+    # [solver]
+    time_budget_s: float = 0.02
+    """OSQP wall-time budget per step (s); beyond it the saturated LQR law is used."""
+    osqp_eps_abs: float = 1.0e-4
+    """OSQP absolute tolerance."""
+    osqp_eps_rel: float = 1.0e-4
+    """OSQP relative tolerance."""
+    osqp_max_iter: int = 4000
+    """OSQP iteration cap."""
+    osqp_polish: bool = False
+    """OSQP solution polishing."""
+    osqp_check_termination: int = 10
+    """OSQP convergence check interval (iterations)."""
+
+    # [pid] PX4 mc_pos_control defaults
+    pid_xy_pos_p_per_s: float = 0.95
+    """MPC_XY_P: horizontal velocity setpoint per position error (1/s)."""
+    pid_xy_vel_p_per_s: float = 1.8
+    """MPC_XY_VEL_P_ACC: horizontal acceleration per velocity error (1/s)."""
+    pid_xy_vel_i_per_s2: float = 0.4
+    """MPC_XY_VEL_I_ACC: horizontal acceleration per integrated velocity error (1/s^2)."""
+    pid_xy_vel_d: float = 0.2
+    """MPC_XY_VEL_D_ACC: horizontal acceleration per acceleration (dimensionless)."""
+    pid_z_pos_p_per_s: float = 1.0
+    """MPC_Z_P: vertical velocity setpoint per position error (1/s)."""
+    pid_z_vel_p_per_s: float = 4.0
+    """MPC_Z_VEL_P_ACC (1/s)."""
+    pid_z_vel_i_per_s2: float = 2.0
+    """MPC_Z_VEL_I_ACC (1/s^2)."""
+    pid_z_vel_d: float = 0.0
+    """MPC_Z_VEL_D_ACC (dimensionless)."""
+    pid_tilt_max_deg: float = 45.0
+    """MPC_TILTMAX_AIR (deg); the output is also clipped to ``tilt_abs_max_deg`` per axis."""
+    pid_xy_vel_max_mps: float = 12.0
+    """MPC_XY_VEL_MAX (m/s)."""
+    pid_z_vel_max_up_mps: float = 3.0
+    """MPC_Z_VEL_MAX_UP (m/s)."""
+    pid_z_vel_max_down_mps: float = 1.5
+    """MPC_Z_VEL_MAX_DN (m/s)."""
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    # Derived quantities -------------------------------------------------------------------
+    @property
+    def q(self) -> np.ndarray:
+        """Q as a (6, 6) array."""
+        return np.array(self.state_cost_q, dtype=float)
+
+    @property
+    def r(self) -> np.ndarray:
+        """R as a (3, 3) array."""
+        return np.array(self.input_cost_r, dtype=float)
+
+    @property
+    def weight_n(self) -> float:
+        """m * g (N)."""
+        return self.mass_kg * GRAVITY_MPS2
+
+    @property
+    def model_hover_thrust_norm(self) -> float:
+        """Hover thrust implied by the vehicle fields, m g / (n T_max); PX4 calls it MPC_THR_HOVER."""
+        return self.weight_n / (self.rotor_count * self.rotor_thrust_max_n)
+
+    @property
+    def u_min(self) -> np.ndarray:
+        """Lower input bounds (roll_rad, pitch_rad, dc_n)."""
+        tilt = math.radians(self.tilt_abs_max_deg)
+        return np.array([-tilt, -tilt, max(-self.dc_abs_max_n, -self.weight_n)])
+
+    @property
+    def u_max(self) -> np.ndarray:
+        """Upper input bounds (roll_rad, pitch_rad, dc_n)."""
+        tilt = math.radians(self.tilt_abs_max_deg)
+        dc_top = self.rotor_count * self.rotor_thrust_max_n - self.weight_n
+        return np.array([tilt, tilt, min(self.dc_abs_max_n, dc_top)])
+
+    @property
+    def u_rate_max_per_s(self) -> np.ndarray:
+        """Input-rate bounds (rad/s, rad/s, N/s)."""
+        tilt_rate = math.radians(self.tilt_rate_max_degps)
+        return np.array([tilt_rate, tilt_rate, self.dc_rate_max_nps])
+
+    @property
+    def x_max(self) -> np.ndarray:
+        """State bounds |x| <= x_max (m, m/s)."""
+        return np.array([self.pos_abs_max_m] * 3 + [self.vel_abs_max_mps] * 3)
+
+
+# Which TOML table each field lives in.
+_TABLES: dict[str, tuple[str, ...]] = {
+    "vehicle": ("mass_kg", "rotor_count", "rotor_thrust_max_n"),
+    "model": ("ts_s", "control_dt_s", "discretisation"),
+    "mpc": ("horizon_steps", "state_cost_q", "input_cost_r", "terminal_set",
+            "state_slack_penalty", "terminal_slack_penalty"),
+    "limits": ("pos_abs_max_m", "vel_abs_max_mps", "tilt_abs_max_deg", "dc_abs_max_n",
+               "tilt_rate_max_degps", "dc_rate_max_nps"),
+    "observer": ("observer_pos_noise_m", "observer_vel_noise_mps", "observer_accel_noise_mps2",
+                 "observer_disturbance_rate_mps3"),
+    "solver": ("time_budget_s", "osqp_eps_abs", "osqp_eps_rel", "osqp_max_iter", "osqp_polish",
+               "osqp_check_termination"),
+    "pid": tuple(f.name for f in dataclasses.fields(Tuning) if f.name.startswith("pid_")),
+}
+_TABLE_OF = {name: table for table, names in _TABLES.items() for name in names}
+assert set(_TABLE_OF) == {f.name for f in dataclasses.fields(Tuning)}
+
+
+def field_path(name: str) -> str:
+    """``table.key`` of a Tuning field, as it is spelled in TOML."""
+    return f"{_TABLE_OF[name]}.{name}"
+
+
+def _fail(name: str, message: str) -> TuningError:
+    return TuningError(f"{field_path(name)}: {message}")
+
+
+def _validate(t: Tuning) -> None:
+    positive = ("mass_kg", "rotor_thrust_max_n", "ts_s", "control_dt_s", "state_slack_penalty",
+                "terminal_slack_penalty", "pos_abs_max_m", "vel_abs_max_mps", "tilt_abs_max_deg",
+                "dc_abs_max_n", "tilt_rate_max_degps", "dc_rate_max_nps", "observer_pos_noise_m",
+                "observer_vel_noise_mps", "observer_accel_noise_mps2",
+                "observer_disturbance_rate_mps3", "time_budget_s", "osqp_eps_abs", "osqp_eps_rel",
+                "pid_tilt_max_deg", "pid_xy_vel_max_mps", "pid_z_vel_max_up_mps",
+                "pid_z_vel_max_down_mps")
+    non_negative = ("pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
+                    "pid_xy_vel_d", "pid_z_pos_p_per_s", "pid_z_vel_p_per_s",
+                    "pid_z_vel_i_per_s2", "pid_z_vel_d")
+    for name in positive + non_negative:
+        value = getattr(t, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise _fail(name, f"expected a finite number, got {value!r}")
+        if name in positive and not value > 0:
+            raise _fail(name, f"must be > 0, got {value!r}")
+        if value < 0:
+            raise _fail(name, f"must be >= 0, got {value!r}")
+    for name, lowest in (("rotor_count", 1), ("horizon_steps", 1), ("osqp_max_iter", 1),
+                         ("osqp_check_termination", 0)):
+        value = getattr(t, name)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _fail(name, f"expected an integer, got {value!r}")
+        if value < lowest:
+            raise _fail(name, f"must be >= {lowest}, got {value}")
+    if not isinstance(t.osqp_polish, bool):
+        raise _fail("osqp_polish", f"expected true or false, got {t.osqp_polish!r}")
+    if t.terminal_set not in TERMINAL_SET_MODES:
+        raise _fail("terminal_set", f"expected one of {TERMINAL_SET_MODES}, got {t.terminal_set!r}")
+    if t.discretisation not in DISCRETISATIONS:
+        raise _fail("discretisation", f"expected one of {DISCRETISATIONS}, got {t.discretisation!r}")
+    if t.tilt_abs_max_deg >= 90.0:
+        raise _fail("tilt_abs_max_deg", f"must be < 90, got {t.tilt_abs_max_deg}")
+    if t.rotor_count * t.rotor_thrust_max_n <= t.weight_n:
+        raise _fail("rotor_thrust_max_n", f"{t.rotor_count} x {t.rotor_thrust_max_n} N cannot lift "
+                    f"{t.mass_kg} kg ({t.weight_n:.2f} N)")
+    _check_cost("state_cost_q", t.state_cost_q, 6, definite=False)
+    _check_cost("input_cost_r", t.input_cost_r, 3, definite=True)
+
+
+def _check_cost(name: str, value: Any, n: int, *, definite: bool) -> None:
+    try:
+        m = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise _fail(name, f"expected a {n}x{n} matrix of numbers, got {value!r}") from None
+    if m.shape != (n, n) or not np.all(np.isfinite(m)):
+        raise _fail(name, f"expected a finite {n}x{n} matrix, got shape {m.shape}")
+    if not np.allclose(m, m.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(m).max())):
+        raise _fail(name, "must be symmetric")
+    eig_min = float(np.linalg.eigvalsh(m).min())
+    tol = 1e-12 * max(1.0, np.abs(m).max())
+    if definite and eig_min <= tol:
+        raise _fail(name, f"must be positive definite (smallest eigenvalue {eig_min:.3g})")
+    if eig_min < -tol:
+        raise _fail(name, f"must be positive semidefinite (smallest eigenvalue {eig_min:.3g})")
+
+
+def _as_matrix(name: str, value: Any, n: int) -> tuple[tuple[float, ...], ...]:
+    """A TOML list of n numbers (the diagonal) or n lists of n numbers (the matrix)."""
+    if isinstance(value, list) and len(value) == n and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        return _diag(*value)
+    if isinstance(value, list) and all(isinstance(row, list) for row in value):
+        try:
+            return tuple(tuple(float(v) for v in row) for row in value)
+        except (TypeError, ValueError):
+            pass
+    raise _fail(name, f"expected a list of {n} numbers (diagonal) or a {n}x{n} list of lists")
+
+
+def tuning_from_dict(d: dict[str, Any], base: Tuning | None = None) -> Tuning:
+    """Build a Tuning from TOML tables (``{"mpc": {"horizon_steps": 5}, ...}``) over ``base``.
+
+    Raises :class:`TuningError` ``"table.key: what is wrong"`` for unknown tables or keys, wrong
+    types and invalid values.
+    """
+    if not isinstance(d, dict):
+        raise TuningError(f"tuning: expected tables, got {type(d).__name__}")
+    values: dict[str, Any] = {}
+    for table, entries in d.items():
+        if table not in _TABLES:
+            raise TuningError(f"{table}: unknown table (expected one of {', '.join(_TABLES)})")
+        if not isinstance(entries, dict):
+            raise TuningError(f"{table}: expected a table, got {type(entries).__name__}")
+        for key, value in entries.items():
+            if key not in _TABLES[table]:
+                hint = f" (it belongs in [{_TABLE_OF[key]}])" if key in _TABLE_OF else ""
+                raise TuningError(f"{table}.{key}: unknown field{hint}")
+            if key == "state_cost_q":
+                value = _as_matrix(key, value, 6)
+            elif key == "input_cost_r":
+                value = _as_matrix(key, value, 3)
+            elif isinstance(value, int) and not isinstance(value, bool) and isinstance(
+                    getattr(Tuning, key, None), float):
+                value = float(value)
+            values[key] = value
+    return dataclasses.replace(base or Tuning(), **values)
+
+
+def tuning_to_dict(t: Tuning) -> dict[str, dict[str, Any]]:
+    """The TOML tables of ``t`` (inverse of :func:`tuning_from_dict`)."""
+    out: dict[str, dict[str, Any]] = {table: {} for table in _TABLES}
+    for f in dataclasses.fields(t):
+        value = getattr(t, f.name)
+        if isinstance(value, tuple):
+            value = [list(row) for row in value]
+        out[_TABLE_OF[f.name]][f.name] = value
+    return out
+
+
+def load_tuning(path_or_profile: str) -> Tuning:
+    """Load a bundled profile (``"default"``, ``"paper"``) or a TOML file.
+
+    A file may start with ``profile = "paper"`` to override a bundled profile; otherwise it
+    overrides the defaults.
+    """
+    if path_or_profile in PROFILE_NAMES:
+        text = resources.files("companion.profiles").joinpath(f"{path_or_profile}.toml").read_text()
+        source = f"profile {path_or_profile}"
+    else:
+        path = Path(path_or_profile)
+        if not path.is_file():
+            raise TuningError(f"{path_or_profile}: no such tuning file or profile "
+                              f"(profiles: {', '.join(PROFILE_NAMES)})")
+        text = path.read_text()
+        source = str(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise TuningError(f"{source}: {exc}") from None
+    base = None
+    if "profile" in data:
+        profile = data.pop("profile")
+        if profile not in PROFILE_NAMES:
+            raise TuningError(f"profile: unknown profile {profile!r} (expected one of {PROFILE_NAMES})")
+        base = load_tuning(profile)
+    return tuning_from_dict(data, base)

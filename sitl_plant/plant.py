@@ -1,0 +1,337 @@
+"""The plant: one quadrotor, its PX4-like inner loop, its own position controller, and the wind.
+
+Pure and fixed-step: no clock, no I/O, randomness only from the seed. The server drives it with
+``command_*`` and ``advance(until_s)``; every physics step yields a :class:`GroundTruth` record.
+
+Per physics step (default 500 Hz): sample the wind at the step start → (in hold/land/take-off) the
+position controller makes an attitude setpoint → the inner loop makes rotor commands → RK4 over
+the step (rotor lag solved exactly) → ground contact. Wind components acting as a force add to the
+external force (N, NED); those acting as an air velocity add to the air velocity (m/s, NED) that
+the drag sees; Dryden turbulence acting as a force becomes the drag force on a vehicle at rest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl_plant.dryden import DrydenTurbulence
+from sitl_plant.dynamics import PD, PE, PN, VD, VE, VN, QuadrotorDynamics, rest_on_ground
+from sitl_plant.inner_loop import AttitudeController
+from sitl_plant.position_control import PositionController
+from sitl_plant.rotation import QUAT_IDENTITY, Quat, Vec3, euler_from_quat, quat_from_yaw
+from sitl_plant.scenario import Scenario
+from sitl_plant.vehicle import VehicleParams
+from sitl_plant.wind import WindProcess
+
+MODES = ("off", "attitude", "position", "land", "takeoff")
+"""Plant control modes: rotors off; external attitude setpoint (offboard); hold/goto a position;
+land; take off to an altitude and hold."""
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """True state. Arrays: position/velocity/acceleration NED (m, m/s, m/s²), ``q_ned_frd``
+    (w, x, y, z), body rates FRD (rad/s), rotor thrusts (N, PX4 quadx order)."""
+
+    pos_ned_m: np.ndarray
+    vel_ned_mps: np.ndarray
+    acc_ned_mps2: np.ndarray
+    q_ned_frd: np.ndarray
+    rates_frd_radps: np.ndarray
+    rotor_thrust_n: np.ndarray
+
+    @property
+    def euler_rad(self) -> Vec3:
+        """(roll, pitch, yaw) in rad."""
+        return euler_from_quat(tuple(self.q_ned_frd))
+
+
+@dataclass(frozen=True, slots=True)
+class GroundTruth:
+    """One physics step: the state at its end ``t_s``, and what acted during the step.
+
+    Tuples of floats (cheap to make); ``state`` builds the numpy view on demand.
+    """
+
+    t_s: float
+    mode: str
+    landed: bool
+    pos_ned_m: Vec3
+    vel_ned_mps: Vec3
+    acc_ned_mps2: Vec3
+    q_ned_frd: Quat
+    rates_frd_radps: Vec3
+    rotor_thrust_n: tuple[float, float, float, float]
+    wind_force_ned_n: Vec3
+    wind_velocity_ned_mps: Vec3
+    sp_q_ned_frd: Quat
+    sp_thrust_norm: float
+
+    @property
+    def state(self) -> VehicleState:
+        return VehicleState(np.array(self.pos_ned_m), np.array(self.vel_ned_mps),
+                            np.array(self.acc_ned_mps2), np.array(self.q_ned_frd),
+                            np.array(self.rates_frd_radps), np.array(self.rotor_thrust_n))
+
+    @property
+    def euler_rad(self) -> Vec3:
+        """Vehicle (roll, pitch, yaw), rad."""
+        return euler_from_quat(self.q_ned_frd)
+
+    @property
+    def sp_euler_rad(self) -> Vec3:
+        """Tracked setpoint (roll, pitch, yaw), rad."""
+        return euler_from_quat(self.sp_q_ned_frd)
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+class Plant:
+    """A simulated PX4 quadrotor in wind (see the module docstring)."""
+
+    def __init__(self, vehicle: VehicleParams, scenario: Scenario, *, seed: int = 0,
+                 physics_rate_hz: float = 500.0, ground_level_m: float = 0.0) -> None:
+        if not (math.isfinite(physics_rate_hz) and physics_rate_hz > 0):
+            raise ValueError(f"physics_rate_hz: must be > 0, got {physics_rate_hz!r}")
+        if not math.isfinite(ground_level_m):
+            raise ValueError(f"ground_level_m: must be finite, got {ground_level_m!r}")
+        self.vehicle = vehicle
+        self.dt_s = 1.0 / physics_rate_hz
+        self.ground_d_m = -ground_level_m  # NED down coordinate of the ground plane
+        self._dyn = QuadrotorDynamics(vehicle, self.dt_s)
+        self._att = AttitudeController(vehicle)
+        self._pos = PositionController(vehicle)
+        self._seeds = np.random.SeedSequence(seed)
+        self._steps = 0
+        self._x = [0.0, 0.0, self.ground_d_m, 0.0, 0.0, 0.0, *QUAT_IDENTITY, 0.0, 0.0, 0.0]
+        self._acc: Vec3 = (0.0, 0.0, 0.0)
+        self._rotors = (0.0, 0.0, 0.0, 0.0)
+        self._landed = True
+        self._mode = "off"
+        self._q_sp: Quat = QUAT_IDENTITY
+        self._thrust_sp = 0.0
+        self._yaw_rate_ff = 0.0
+        self._pos_sp: Vec3 = (0.0, 0.0, self.ground_d_m)
+        self._vel_ff: Vec3 = (0.0, 0.0, 0.0)
+        self._yaw_sp = 0.0
+        self._climb_max: float | None = None
+        self._wind_force: Vec3 = (0.0, 0.0, 0.0)
+        self._wind_air: Vec3 = (0.0, 0.0, 0.0)
+        self.set_scenario(scenario, time_origin_s=0.0)
+
+    # --- time and scenario ----------------------------------------------------------------------
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time since start, s (an exact multiple of the physics step)."""
+        return self._steps * self.dt_s
+
+    @property
+    def scenario(self) -> Scenario:
+        return self._scenario
+
+    def set_scenario(self, scenario: Scenario, *, time_origin_s: float | None = None) -> None:
+        """Replace the wind from the next physics step on.
+
+        Scenario times (gust start/end) count from ``time_origin_s`` (default: now). Each call draws
+        fresh, seed-derived generators, so a run with the same calls is reproducible.
+        """
+        self._scenario = scenario
+        self._scenario_origin_s = self.time_s if time_origin_s is None else time_origin_s
+        self._force_procs: list[WindProcess] = []
+        self._air_procs: list[WindProcess] = []
+        self._drag_force_procs: list[WindProcess] = []
+        for component, child in zip(scenario.wind, self._seeds.spawn(len(scenario.wind))):
+            proc = component.model.start(np.random.default_rng(child), self.dt_s)
+            if component.acts_as == "velocity":
+                self._air_procs.append(proc)
+            elif isinstance(component.model, DrydenTurbulence):
+                self._drag_force_procs.append(proc)
+            else:
+                self._force_procs.append(proc)
+
+    # --- commands ---------------------------------------------------------------------------------
+
+    def command_attitude(self, q_ned_frd, thrust_norm: float,
+                         yaw_rate_radps: float | None = None) -> None:
+        """Track an attitude setpoint (offboard): ``q_ned_frd`` (w, x, y, z), collective 0..1.
+
+        Raises ValueError (and keeps the previous setpoint) on NaN/inf, a quaternion whose norm is
+        not within 1 ± 0.05, or thrust outside [0, 1]."""
+        try:
+            q = tuple(float(c) for c in q_ned_frd)
+        except (TypeError, ValueError):
+            raise ValueError(f"q_ned_frd: must be 4 numbers, got {q_ned_frd!r}") from None
+        if len(q) != 4 or not _finite(*q):
+            raise ValueError(f"q_ned_frd: must be 4 finite numbers, got {q_ned_frd!r}")
+        n = math.sqrt(sum(c * c for c in q))
+        if abs(n - 1.0) > 0.05:
+            raise ValueError(f"q_ned_frd: norm {n:.4f} is not 1")
+        if not (isinstance(thrust_norm, (int, float)) and math.isfinite(thrust_norm)
+                and 0.0 <= thrust_norm <= 1.0):
+            raise ValueError(f"thrust_norm: must be within [0, 1], got {thrust_norm!r}")
+        if yaw_rate_radps is not None and not math.isfinite(yaw_rate_radps):
+            raise ValueError(f"yaw_rate_radps: must be finite, got {yaw_rate_radps!r}")
+        self._enter("attitude")
+        self._q_sp = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+        self._thrust_sp = float(thrust_norm)
+        self._yaw_rate_ff = float(yaw_rate_radps or 0.0)
+
+    def command_position(self, pos_ned_m, yaw_rad: float) -> None:
+        """Hold / go to ``pos_ned_m`` (NED, m) with heading ``yaw_rad`` using the internal
+        position controller (speed-limited as PX4's MPC_XY_CRUISE, MPC_Z_VEL_MAX_*)."""
+        p = tuple(float(c) for c in pos_ned_m)
+        if len(p) != 3 or not _finite(*p, yaw_rad):
+            raise ValueError(f"pos_ned_m/yaw_rad: must be finite, got {pos_ned_m!r}, {yaw_rad!r}")
+        self._enter("position")
+        self._pos_sp, self._vel_ff, self._yaw_sp, self._climb_max = p, (0.0, 0.0, 0.0), yaw_rad, None
+
+    def hold_position(self) -> None:
+        """Hold the current position and heading (PX4 AUTO.LOITER / failsafe position hold)."""
+        x = self._x
+        self.command_position((x[PN], x[PE], min(x[PD], self.ground_d_m)), self._yaw())
+
+    def command_land(self) -> None:
+        """Hold the current horizontal position, descend at MPC_LAND_SPEED, stop the rotors once
+        on the ground."""
+        x = self._x
+        self._enter("land")
+        self._pos_sp = (x[PN], x[PE], math.nan)
+        self._vel_ff = (0.0, 0.0, self.vehicle.position_control.land_speed_mps)
+        self._yaw_sp, self._climb_max = self._yaw(), None
+
+    def command_takeoff(self, altitude_m: float) -> None:
+        """Climb at MPC_TKO_SPEED to ``altitude_m`` above the ground and hold there."""
+        if not (math.isfinite(altitude_m) and altitude_m > 0):
+            raise ValueError(f"altitude_m: must be > 0, got {altitude_m!r}")
+        x = self._x
+        self._enter("takeoff")
+        self._pos_sp = (x[PN], x[PE], self.ground_d_m - altitude_m)
+        self._vel_ff = (0.0, 0.0, 0.0)
+        self._yaw_sp = self._yaw()
+        self._climb_max = self.vehicle.position_control.takeoff_speed_mps
+
+    def command_motors_off(self) -> None:
+        """Disarmed: rotor commands 0, the rotors spin down with their time constant."""
+        self._enter("off")
+        self._thrust_sp = 0.0
+
+    def _enter(self, mode: str) -> None:
+        if mode != self._mode:
+            if mode in ("off", "attitude") or self._mode in ("off", "attitude"):
+                self._pos.reset()
+            if self._mode == "off":
+                self._att.reset()
+            self._mode = mode
+
+    # --- queries ----------------------------------------------------------------------------------
+
+    @property
+    def mode(self) -> str:
+        """One of :data:`MODES`."""
+        return self._mode
+
+    @property
+    def landed(self) -> bool:
+        """Resting on the ground."""
+        return self._landed
+
+    @property
+    def state(self) -> VehicleState:
+        x = self._x
+        return VehicleState(np.array(x[0:3]), np.array(x[3:6]), np.array(self._acc),
+                            np.array(x[6:10]), np.array(x[10:13]), np.array(self._rotors))
+
+    @property
+    def attitude_target(self) -> tuple[np.ndarray, float]:
+        """(q_ned_frd, thrust_norm) the inner loop tracks now."""
+        return np.array(self._q_sp), self._thrust_sp
+
+    @property
+    def wind_now(self) -> tuple[np.ndarray, np.ndarray]:
+        """(force_ned_n, air_velocity_ned_mps) of the last physics step."""
+        return np.array(self._wind_force), np.array(self._wind_air)
+
+    @property
+    def hover_thrust_norm(self) -> float:
+        return self.vehicle.hover_thrust_norm
+
+    def _yaw(self) -> float:
+        return euler_from_quat(tuple(self._x[6:10]))[2]
+
+    # --- simulation -------------------------------------------------------------------------------
+
+    def advance(self, until_s: float) -> list[GroundTruth]:
+        """Run fixed physics steps until ``time_s >= until_s``; one record per step."""
+        if not math.isfinite(until_s):
+            raise ValueError(f"until_s: must be finite, got {until_s!r}")
+        out = []
+        n_end = math.ceil(until_s / self.dt_s - 1e-9)
+        while self._steps < n_end:
+            out.append(self.step())
+        return out
+
+    def _sample_wind(self, t_s: float, height_m: float) -> tuple[Vec3, Vec3]:
+        x = self._x
+        pos = (x[PN], x[PE], x[PD])
+        fn = fe = fd = 0.0
+        for proc in self._force_procs:
+            f = proc.sample(t_s, pos, height_m)
+            fn, fe, fd = fn + f[0], fe + f[1], fd + f[2]
+        if self._drag_force_procs:
+            kv, kv2 = self.vehicle.drag_linear_n_per_mps, self.vehicle.drag_quadratic_n_per_mps2
+            for proc in self._drag_force_procs:
+                w = proc.sample(t_s, pos, height_m)
+                k = kv + kv2 * math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
+                fn, fe, fd = fn + k * w[0], fe + k * w[1], fd + k * w[2]
+        an = ae = ad = 0.0
+        for proc in self._air_procs:
+            w = proc.sample(t_s, pos, height_m)
+            an, ae, ad = an + w[0], ae + w[1], ad + w[2]
+        return (fn, fe, fd), (an, ae, ad)
+
+    def step(self) -> GroundTruth:
+        """Advance one physics step."""
+        x, dt = self._x, self.dt_s
+        t_wind = self.time_s - self._scenario_origin_s
+        force, air = self._sample_wind(t_wind, self.ground_d_m - x[PD])
+        self._wind_force, self._wind_air = force, air
+
+        mode = self._mode
+        q = (x[6], x[7], x[8], x[9])
+        if mode in ("position", "land", "takeoff"):
+            if mode == "land" and self._landed:
+                self._q_sp, self._thrust_sp = quat_from_yaw(self._yaw_sp), 0.0
+            else:
+                self._q_sp, self._thrust_sp = self._pos.update(
+                    (x[0], x[1], x[2]), (x[3], x[4], x[5]), self._acc, self._pos_sp,
+                    self._vel_ff, self._yaw_sp, dt, climb_max_mps=self._climb_max,
+                    integrate=not self._landed)
+        if mode == "off" or (mode == "land" and self._landed):
+            self._att.reset()
+            cmd = (0.0, 0.0, 0.0, 0.0)
+        else:
+            cmd = self._att.update(q, (x[10], x[11], x[12]), self._q_sp, self._thrust_sp,
+                                   self._yaw_rate_ff, dt, integrate=not self._landed)
+
+        xn, rotors = self._dyn.step(x, self._rotors, cmd, force, air)
+        if xn[PD] >= self.ground_d_m:
+            xn = rest_on_ground(xn, self.ground_d_m)
+            self._landed = True
+        else:
+            self._landed = False
+        if self._landed:  # the ground holds it (a touchdown impulse is not reported)
+            self._acc = (0.0, 0.0, 0.0)
+        else:
+            self._acc = ((xn[VN] - x[VN]) / dt, (xn[VE] - x[VE]) / dt, (xn[VD] - x[VD]) / dt)
+        self._x, self._rotors = xn, rotors
+        self._steps += 1
+        return GroundTruth(self.time_s, mode, self._landed, (xn[0], xn[1], xn[2]),
+                           (xn[3], xn[4], xn[5]), self._acc, (xn[6], xn[7], xn[8], xn[9]),
+                           (xn[10], xn[11], xn[12]), rotors, force, air, self._q_sp,
+                           self._thrust_sp)

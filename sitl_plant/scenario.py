@@ -1,0 +1,151 @@
+"""Scenarios: named compositions of wind models, from TOML.
+
+A scenario file has ``name``, ``description`` and any number of ``[[wind]]`` tables, each with a
+``model`` (``constant``, ``square-gust``, ``gaussian``, ``dryden``). The signal models say how they
+act through the unit of their vector field: ``force_ned_n`` (a force on the centre of mass, N) or
+``velocity_ned_mps`` (an air velocity acting through drag, m/s); Gaussian uses ``sigma_force_ned_n``
+/ ``sigma_velocity_ned_mps`` (and optional ``mean_*``). Dryden takes ``acts_as``
+(``"velocity"`` by default, or ``"force"``). Times are scenario time: seconds since the scenario
+was applied to the plant. Bundled scenarios live in ``sitl_plant/scenarios/``; see
+docs/wind-scenarios.md for what each one means.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+from sitl_plant.dryden import DrydenTurbulence
+from sitl_plant.vehicle import ConfigError, dataclass_from_table
+from sitl_plant.wind import ConstantWind, GaussianWind, SquareGust, WindComponent
+
+__all__ = ["Scenario", "ScenarioError", "list_scenarios", "load_scenario", "scenario_from_dict"]
+
+ScenarioError = ConfigError
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What the world does to the vehicle: a tuple of wind components (empty = calm)."""
+
+    name: str
+    description: str = ""
+    wind: tuple[WindComponent, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f"name: must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.description, str):
+            raise ConfigError(f"description: must be a string, got {self.description!r}")
+        for i, c in enumerate(self.wind):
+            if not isinstance(c, WindComponent):
+                raise ConfigError(f"wind[{i}]: must be a WindComponent, got {c!r}")
+
+
+CALM = Scenario("calm", "No wind.")
+
+# For each signal model: the unit-suffixed vector keys, and how the vector acts.
+_VECTOR_KEYS = {
+    "force_ned_n": ("value_ned", "force"),
+    "velocity_ned_mps": ("value_ned", "velocity"),
+}
+_GAUSSIAN_KEYS = {
+    "sigma_force_ned_n": ("sigma_ned", "force"),
+    "sigma_velocity_ned_mps": ("sigma_ned", "velocity"),
+    "mean_force_ned_n": ("mean_ned", "force"),
+    "mean_velocity_ned_mps": ("mean_ned", "velocity"),
+}
+_SIGNAL_MODELS: dict[str, tuple[type, dict[str, tuple[str, str]], set[str]]] = {
+    "constant": (ConstantWind, _VECTOR_KEYS, set()),
+    "square-gust": (SquareGust, _VECTOR_KEYS, {"start_s", "end_s"}),
+    "gaussian": (GaussianWind, _GAUSSIAN_KEYS, {"correlation_time_s", "sample_period_s"}),
+}
+
+
+def _component_from_table(table: Mapping[str, Any], where: str) -> WindComponent:
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{where}: must be a table")
+    model = table.get("model")
+    if model == "dryden":
+        rest = {k: v for k, v in table.items() if k not in ("model", "acts_as")}
+        acts_as = table.get("acts_as", "velocity")
+        try:
+            return WindComponent(dataclass_from_table(DrydenTurbulence, rest, f"{where}."),
+                                 acts_as)
+        except ConfigError as exc:
+            msg = str(exc)
+            raise ConfigError(msg if msg.startswith(where) else f"{where}.{msg}") from None
+    if model not in _SIGNAL_MODELS:
+        known = ", ".join(sorted([*_SIGNAL_MODELS, "dryden"]))
+        raise ConfigError(f"{where}.model: unknown wind model {model!r} (known: {known})")
+    cls, vector_keys, scalar_keys = _SIGNAL_MODELS[model]
+    kwargs: dict[str, Any] = {}
+    acts_as: str | None = None
+    for key, value in table.items():
+        if key == "model":
+            continue
+        if key in vector_keys:
+            field, mode = vector_keys[key]
+            if acts_as is not None and mode != acts_as:
+                raise ConfigError(f"{where}.{key}: mixes force (N) and velocity (m/s) fields")
+            acts_as = mode
+            kwargs[field] = tuple(value) if isinstance(value, list) else value
+        elif key in scalar_keys:
+            kwargs[key] = value
+        else:
+            known = ", ".join(sorted([*vector_keys, *scalar_keys, "model"]))
+            raise ConfigError(f"{where}.{key}: unknown field for model {model!r} (known: {known})")
+    if acts_as is None:
+        raise ConfigError(f"{where}: give the vector as one of {', '.join(sorted(vector_keys))}")
+    try:
+        return WindComponent(cls(**kwargs), acts_as)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}.{exc}") from None
+    except TypeError as exc:  # a required field is missing
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def scenario_from_dict(table: Mapping[str, Any], default_name: str = "custom") -> Scenario:
+    """Scenario from a parsed TOML document; raises ConfigError naming the bad field."""
+    unknown = set(table) - {"name", "description", "wind"}
+    if unknown:
+        raise ConfigError(f"{sorted(unknown)[0]}: unknown field (known: description, name, wind)")
+    wind = table.get("wind", [])
+    if not isinstance(wind, list):
+        raise ConfigError("wind: must be an array of tables ([[wind]])")
+    components = tuple(_component_from_table(t, f"wind[{i}]") for i, t in enumerate(wind))
+    return Scenario(name=table.get("name", default_name),
+                    description=table.get("description", ""), wind=components)
+
+
+def _bundled_dir():
+    return resources.files("sitl_plant").joinpath("scenarios")
+
+
+def list_scenarios() -> list[str]:
+    """Names of the bundled scenarios, sorted."""
+    return sorted(p.name[:-5] for p in _bundled_dir().iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A bundled scenario by name (``paper-gust``) or a TOML file by path."""
+    bundled = _bundled_dir().joinpath(f"{name_or_path}.toml")
+    if "/" not in name_or_path and not name_or_path.endswith(".toml") and bundled.is_file():
+        text, where, default_name = bundled.read_text(), f"{name_or_path}.toml", name_or_path
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise ConfigError(f"scenario {name_or_path!r}: neither a bundled scenario "
+                              f"({', '.join(list_scenarios())}) nor a file")
+        text, where, default_name = path.read_text(), path.name, path.stem
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+    try:
+        return scenario_from_dict(table, default_name)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None

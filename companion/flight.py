@@ -691,6 +691,7 @@ async def fly(options: FlightOptions, *, ui: FlightUI | None = None,
     """Connect, take off, fly `options.mission`, land, disarm. Never raises for flight
     problems: the outcome is in the summary. Set `interrupt` to abort (SIGINT/SIGTERM)."""
     if options.log_path is not None:
+        options = replace(options, log_path=Path(options.log_path))
         options.log_path.parent.mkdir(parents=True, exist_ok=True)
         route_mavsdk_log(options.log_path.with_suffix(".mavsdk.txt"))
     else:

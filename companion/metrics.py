@@ -475,6 +475,8 @@ class FlightMetrics:
     """RMS of the 3-D position error over the mission."""
     max_3d_m: float
     hold_rms_3d_m: float
+    hold_max_3d_m: float
+    """Largest 3-D error over the hold rows (past each segment's first ``transient_s``)."""
     steady_state_error_3d_m: float
     """Norm of the per-axis steady-state errors."""
     max_tilt_deg: float
@@ -571,6 +573,7 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
         rms_3d_m=error_stats(tm, norm).rms,
         max_3d_m=error_stats(tm, norm).max_abs,
         hold_rms_3d_m=error_stats(tm[hold], norm[hold]).rms,
+        hold_max_3d_m=error_stats(tm[hold], norm[hold]).max_abs,
         steady_state_error_3d_m=float(np.linalg.norm([a.steady_state_error_m for a in axes])),
         max_tilt_deg=float(np.degrees(np.max(tilt))) if tilt.size else float("nan"),
         tilt_violation_s=tilt_violation_s(tc, roll[controlled], pitch[controlled],

@@ -36,6 +36,8 @@ __all__ = [
     "plot_flight",
     "save_figure",
     "metrics_table",
+    "cases_figure",
+    "controllers_figure",
     "main",
 ]
 
@@ -159,6 +161,87 @@ def plot_flight(log_path: str | Path, png_path: str | Path, *,
     flight = read_flight_log(log_path)
     truth = read_ground_truth(truth_path) if truth_path is not None else None
     return save_figure(flight_figure(flight, truth), png_path)
+
+
+def _mission_view(flight: LogTable, truth: LogTable | None):
+    """(t from mission start, position N/E/up, reference N/E/up, mission mask) of a flight."""
+    trace = flight_trace(flight, truth)
+    t0 = mission_start_s(flight)
+    t = trace.t_s - t0
+    mission = trace.phase == "mission"
+    end = float(t[mission][-1]) if mission.any() else float(t[-1]) if t.size else 0.0
+    view = (t >= -0.5) & (t <= end)
+    return t[view], (trace.pos_ned_m * _UP)[view], (trace.ref_ned_m * _UP)[view]
+
+
+def cases_figure(columns: Sequence[tuple[str, LogTable, LogTable | None]], what: str
+                 ) -> Figure:
+    """One column per flight (e.g. the paper's three wind cases), Fig. 4 style.
+
+    ``what`` is ``"positions"`` (Fig. 4 A: north, east, up with the reference) or ``"inputs"``
+    (Fig. 4 B: roll, pitch, Δc from the controller). Time from the mission start.
+    """
+    if what not in ("positions", "inputs"):
+        raise ValueError(f"what must be 'positions' or 'inputs', got {what!r}")
+    fig = Figure(figsize=(4.0 * max(len(columns), 1), 7.0), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(3, max(len(columns), 1), sharex="col", squeeze=False))
+    for j, (title, flight, truth) in enumerate(columns):
+        if what == "positions":
+            t, pos, ref = _mission_view(flight, truth)
+            for k in range(3):
+                axes[k, j].plot(t, pos[:, k], color="C0", lw=1.3, label="position")
+                axes[k, j].plot(t, ref[:, k], color="k", lw=0.9, ls="--", label="reference")
+        else:
+            t0 = mission_start_s(flight)
+            tf = flight["vehicle_time_s"] - t0
+            mission = flight["phase"] == "mission"
+            end = float(tf[mission][-1]) if mission.any() else float(tf[-1])
+            view = (tf >= -0.5) & (tf <= end)
+            values = (np.degrees(flight["u_roll_rad"]), np.degrees(flight["u_pitch_rad"]),
+                      flight["u_dc_n"])
+            for k in range(3):
+                axes[k, j].plot(tf[view], values[k][view], color=f"C{k + 1}", lw=1.2)
+        axes[0, j].set_title(title)
+        axes[-1, j].set_xlabel("time from mission start [s]")
+        for ax in axes[:, j]:
+            ax.grid(True, lw=0.4, alpha=0.5)
+    labels = POSITION_PANELS if what == "positions" else INPUT_PANELS
+    for k, label in enumerate(labels):
+        axes[k, 0].set_ylabel(label)
+    if what == "positions" and columns:
+        axes[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle("A. position (plant truth) per wind case" if what == "positions"
+                 else "B. inputs from the controller per wind case")
+    return fig
+
+
+def controllers_figure(runs: Sequence[tuple[str, LogTable, LogTable | None]], *,
+                       quantity: str, title: str) -> Figure:
+    """Several controllers on one case, overlaid: ``quantity`` ``"position"`` (with the
+    reference) or ``"error"`` (position − reference, north/east/up, cm)."""
+    if quantity not in ("position", "error"):
+        raise ValueError(f"quantity must be 'position' or 'error', got {quantity!r}")
+    fig = Figure(figsize=(10.0, 7.5), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    for i, (label, flight, truth) in enumerate(runs):
+        t, pos, ref = _mission_view(flight, truth)
+        for k in range(3):
+            if quantity == "position":
+                axes[k].plot(t, pos[:, k], color=f"C{i}", lw=1.1, label=label)
+                if i == 0:
+                    axes[k].plot(t, ref[:, k], color="k", lw=0.9, ls="--", label="reference")
+            else:
+                axes[k].plot(t, 100.0 * (pos[:, k] - ref[:, k]), color=f"C{i}", lw=0.9,
+                             label=label)
+    names = POSITION_PANELS if quantity == "position" else (
+        "north error [cm]", "east error [cm]", "up error [cm]")
+    for ax, name in zip(axes, names):
+        ax.set_ylabel(name)
+        ax.grid(True, lw=0.4, alpha=0.5)
+    axes[0].legend(loc="best", fontsize=8, ncol=min(len(runs) + 1, 5))
+    axes[-1].set_xlabel("time from mission start [s]")
+    fig.suptitle(title)
+    return fig
 
 
 def _fmt(value: float, unit: str = "", digits: int = 3) -> str:

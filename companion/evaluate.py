@@ -1,0 +1,413 @@
+"""`companion evaluate`: fly the paper's cases and harder wind over the real link, and report.
+
+Every flight is a real one: the bundled plant server as a subprocess (`PlantProcess`), MAVLink on
+127.0.0.1, MAVSDK, and `companion.flight.fly` — the same coroutine `companion fly` uses. Metrics
+are measured on the **plant's ground-truth log**, with the companion's reference (from its flight
+log) held onto the plant's time base. Flights run in parallel worker processes (`--jobs`), each
+with its own plant and ports, the plant running `--speed-factor` times faster than real time while
+the companion's loop runs on the vehicle's clock (so a sped-up flight is the same flight).
+
+Output (in `--out`, default `docs/`): `results.md` (tables), `results.json` (every flight and the
+aggregates) and `figures/*.png`. See docs/evaluation.md for the cases, the definitions and the
+faithfulness/tolerance argument.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "Case",
+    "CASES",
+    "CONTROLLERS",
+    "DEFAULT_SPEED_FACTOR",
+    "DEFAULT_JOBS",
+    "FlightSpec",
+    "FlightResult",
+    "plan_flights",
+    "run_flight",
+    "run_flights",
+    "measure",
+    "main",
+]
+
+CONTROLLERS = ("mpc", "mpc-offset-free", "lqr", "pid")
+"""Controllers compared, in report order (pid = PX4-style cascaded position controller)."""
+
+DEFAULT_SPEED_FACTOR = 3.0
+"""Plant speed factor of the default run (see docs/evaluation.md for why it is faithful)."""
+DEFAULT_JOBS = 2
+"""Flights in parallel by default (this project's reference machine has 2 cores)."""
+TRUTH_LOG_RATE_HZ = 100.0
+"""Rows per second of simulated time in the plant's ground-truth log."""
+
+
+@dataclass(frozen=True)
+class Case:
+    """One evaluation case: a wind scenario, a mission and a tuning profile."""
+
+    name: str
+    scenario: str
+    """Plant scenario (sitl_plant/scenarios/<name>.toml)."""
+    mission: str
+    """Bundled mission name (companion/missions) or one of EVALUATION_MISSIONS."""
+    profile: str
+    """Tuning profile (companion/profiles/<name>.toml)."""
+    paper: bool
+    """Compared with the paper's reported figures."""
+    kind: str
+    """"step" (the paper's step), "hover" (disturbance rejection) or "waypoints"."""
+    description: str
+
+
+CASES: dict[str, Case] = {c.name: c for c in (
+    Case("paper-constant", "paper-constant", "paper", "paper", True, "step",
+         "the paper's steady wind: 0.1 N force on north, east and up"),
+    Case("paper-gust", "paper-gust", "paper", "paper", True, "step",
+         "the paper's gust: 0.5 N square wave on north, east and up, 2.5–3.0 s"),
+    Case("paper-gaussian", "paper-gaussian", "paper", "paper", True, "step",
+         "the paper's erratic wind: zero-mean Gaussian force, σ = 0.1 N per axis"),
+    Case("breeze-hover", "breeze", "hover-30", "default", False, "hover",
+         "steady 3 m/s breeze through drag; 30 s hover"),
+    Case("breeze-waypoints", "breeze", "square", "default", False, "waypoints",
+         "steady 3 m/s breeze through drag; 4 m square at 1 m/s"),
+    Case("dryden-light-hover", "dryden-light", "hover-30", "default", False, "hover",
+         "Dryden light turbulence with mean wind; 30 s hover"),
+    Case("dryden-light-waypoints", "dryden-light", "square", "default", False, "waypoints",
+         "Dryden light turbulence with mean wind; 4 m square at 1 m/s"),
+    Case("dryden-moderate-hover", "dryden-moderate", "hover-30", "default", False, "hover",
+         "Dryden moderate turbulence with mean wind; 30 s hover"),
+    Case("dryden-moderate-waypoints", "dryden-moderate", "square", "default", False,
+         "waypoints", "Dryden moderate turbulence with mean wind; 4 m square at 1 m/s"),
+)}
+"""The default set, in report order."""
+
+EVALUATION_MISSIONS = {
+    "hover-30": "a 30 s hover 2 m above the takeoff point",
+}
+"""Missions defined here rather than bundled (shorter than the bundled 60 s hover)."""
+
+
+def _mission(name: str):
+    from companion.mission import Mission, Waypoint, load_mission
+    if name == "hover-30":
+        return Mission(name="hover-30", source="companion.evaluate:hover-30", waypoints=(
+            Waypoint(pos_ned_m=(0.0, 0.0, -2.0), yaw_deg=0.0, hold_s=30.0, speed_mps=0.0),))
+    return load_mission(name)
+
+
+@dataclass(frozen=True)
+class FlightSpec:
+    """One flight to fly: everything that decides its outcome."""
+
+    case: str
+    controller: str
+    seed: int
+    speed_factor: float
+    purpose: str = "main"
+    """"main", "repeat" (same flight again: reproducibility) or "speed-1" (faithfulness)."""
+
+    @property
+    def run_id(self) -> str:
+        suffix = "" if self.purpose == "main" else f"--{self.purpose}"
+        return f"{self.case}--{self.controller}--seed{self.seed}{suffix}"
+
+    def command(self) -> str:
+        """The command that flies (and reports) this flight alone."""
+        return (f"companion evaluate --case {self.case} --controller {self.controller} "
+                f"--seed {self.seed} --speed-factor {self.speed_factor:g}")
+
+
+@dataclass
+class FlightResult:
+    """What one flight gave: its outcome, the figures measured, where its logs are."""
+
+    spec: FlightSpec
+    outcome: str
+    """FlightSummary.outcome ("landed", "aborted: ...") or "error: ..." if it never flew."""
+    wall_s: float
+    metrics: dict[str, float] = field(default_factory=dict)
+    """Flat figures (see :func:`measure`); empty if the flight did not produce logs."""
+    flight_log: str = ""
+    truth_log: str = ""
+    summary: dict = field(default_factory=dict)
+    """The companion's own FlightSummary, as a dict (loop statistics, events)."""
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.metrics) and not self.outcome.startswith("error")
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["spec"] = asdict(self.spec)
+        d["run_id"] = self.spec.run_id
+        return d
+
+
+# --------------------------------------------------------------------------------------------
+# Measuring one flight
+
+
+def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: float = 30.0,
+            velocity_limit_mps: float = 2.0) -> dict[str, float]:
+    """Flat figures of one flight, measured on the plant's ground truth (and the loop's log).
+
+    Keys: per-axis ``<figure>.<n|e|d>`` for rise_time_s, overshoot_m, overshoot_pct,
+    settling_2pct_s, settling_5cm_s, ss_error_m, rms_m, hold_rms_m, max_abs_m; 3-D figures
+    rms_3d_m, hold_rms_3d_m, max_3d_m, hold_max_3d_m, ss_error_3d_m; max_tilt_deg, final_tilt_deg,
+    tilt_violation_s, vel_violation_s.<axis>; loop figures loop_rate_hz, solve_ms_p50/p99/max,
+    state_age_ms_p50/p99, missed_deadlines, fallbacks; link figures sp_interval_ms_p50/p99,
+    sp_jitter_ms (std of the inter-arrival time), sp_gap_ms_max, sp_rejected, failsafe (0/1).
+    """
+    from companion import metrics as m
+    from companion.logs import flight_trace, read_flight_log, read_ground_truth
+    from companion.plot import trace_metrics
+
+    flight = read_flight_log(flight_log)
+    truth = read_ground_truth(truth_log)
+    trace = flight_trace(flight, truth)
+    out: dict[str, float] = {}
+    for band, key in (("2%", "settling_2pct_s"), ("5cm", "settling_5cm_s")):
+        fm = trace_metrics(trace, settling_band=band, tilt_limit_deg=tilt_limit_deg,
+                           velocity_limit_mps=velocity_limit_mps)
+        for a in fm.axes:
+            out[f"{key}.{a.axis}"] = a.settling_time_s
+    for a in fm.axes:
+        out[f"rise_time_s.{a.axis}"] = a.rise_time_s
+        out[f"overshoot_m.{a.axis}"] = a.overshoot_m
+        out[f"overshoot_pct.{a.axis}"] = a.overshoot_pct
+        out[f"ss_error_m.{a.axis}"] = a.steady_state_error_m
+        out[f"rms_m.{a.axis}"] = a.rms_m
+        out[f"hold_rms_m.{a.axis}"] = a.hold_rms_m
+        out[f"max_abs_m.{a.axis}"] = a.max_abs_m
+    out.update(rms_3d_m=fm.rms_3d_m, hold_rms_3d_m=fm.hold_rms_3d_m, max_3d_m=fm.max_3d_m,
+               hold_max_3d_m=fm.hold_max_3d_m,
+               ss_error_3d_m=fm.steady_state_error_3d_m, max_tilt_deg=fm.max_tilt_deg,
+               tilt_violation_s=fm.tilt_violation_s, mission_s=fm.mission_s)
+    for axis, v in zip(m.AXES, fm.velocity_violation_s):
+        out[f"vel_violation_s.{axis}"] = v
+
+    # Attitude held at the end of the mission (the paper: a non-zero attitude remains in wind).
+    mission = trace.phase == "mission"
+    tm = trace.t_s[mission]
+    if tm.size:
+        final = mission & (trace.t_s >= tm[-1] - 1.0)
+        out["final_tilt_deg"] = float(np.degrees(np.mean(
+            m.tilt_rad(trace.roll_rad[final], trace.pitch_rad[final]))))
+    else:
+        out["final_tilt_deg"] = float("nan")
+
+    loop = m.loop_metrics(flight["vehicle_time_s"], flight["phase"], flight["solve_ms"],
+                          flight["state_age_ms"], flight["missed_deadline"], flight["fallback"])
+    out.update(loop_rate_hz=loop.rate_hz, solve_ms_p50=loop.solve_ms.p50,
+               solve_ms_p99=loop.solve_ms.p99, solve_ms_max=loop.solve_ms.max,
+               state_age_ms_p50=loop.state_age_ms.p50, state_age_ms_p99=loop.state_age_ms.p99,
+               missed_deadlines=float(loop.missed_deadlines), fallbacks=float(loop.fallbacks))
+
+    offboard = truth["mode"] == "OFFBOARD"
+    jitter = m.interarrival_jitter(truth["sp_rx_t_s"][offboard])
+    out.update(sp_interval_ms_p50=1e3 * jitter.p50_s, sp_interval_ms_p99=1e3 * jitter.p99_s,
+               sp_jitter_ms=1e3 * jitter.std_s, sp_gap_ms_max=1e3 * jitter.max_s,
+               sp_rejected=float(truth["sp_rejected_count"][-1]) if len(truth) else 0.0,
+               failsafe=float(m.any_true(truth["failsafe"])))
+    return {k: float(v) for k, v in out.items()}
+
+
+# --------------------------------------------------------------------------------------------
+# Flying
+
+
+async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
+    """Fly one flight over the full link; returns the companion's FlightSummary as a dict."""
+    from companion import flight as flight_mod
+    from companion.plant_process import PlantProcess
+    from companion.tuning import load_tuning
+
+    case = CASES[spec.case]
+    tuning = load_tuning(case.profile)
+    async with PlantProcess(scenario=case.scenario, speed_factor=spec.speed_factor,
+                            seed=spec.seed, log_path=truth_log,
+                            extra_args=["--log-rate-hz", f"{TRUTH_LOG_RATE_HZ:g}"]) as plant:
+        options = flight_mod.FlightOptions(
+            connect_url=plant.connect_url, mission=_mission(case.mission),
+            controller=spec.controller, tuning=tuning, log_path=flight_log, clock="vehicle")
+        summary = await flight_mod.fly(options)
+    return _summary_dict(summary)
+
+
+def _summary_dict(summary: object) -> dict:
+    try:
+        d = asdict(summary)  # type: ignore[arg-type]
+    except TypeError:
+        d = {k: v for k, v in vars(summary).items() if not k.startswith("_")}
+    return json.loads(json.dumps(d, default=str))
+
+
+def run_flight(spec: FlightSpec, log_dir: str | Path) -> FlightResult:
+    """Fly one flight and measure it (in this process). Never raises: errors become outcomes."""
+    log_dir = Path(log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    flight_log = log_dir / f"{spec.run_id}.flight.csv"
+    truth_log = log_dir / f"{spec.run_id}.truth.csv"
+    t0 = time.monotonic()
+    try:
+        summary = asyncio.run(_fly(spec, flight_log, truth_log))
+    except Exception as exc:  # the evaluation goes on; the report shows the failure
+        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        return FlightResult(spec, f"error: {tb}", time.monotonic() - t0,
+                            flight_log=str(flight_log), truth_log=str(truth_log))
+    outcome = str(summary.get("outcome", "?"))
+    try:
+        figures = measure(flight_log, truth_log, tilt_limit_deg=30.0)
+    except Exception as exc:
+        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        return FlightResult(spec, f"{outcome}; error measuring: {tb}", time.monotonic() - t0,
+                            flight_log=str(flight_log), truth_log=str(truth_log), summary=summary)
+    return FlightResult(spec, outcome, time.monotonic() - t0, figures, str(flight_log),
+                        str(truth_log), summary)
+
+
+def run_flights(specs: Sequence[FlightSpec], log_dir: str | Path, *, jobs: int,
+                progress=None) -> list[FlightResult]:
+    """Fly ``specs`` with up to ``jobs`` in parallel (one worker process each); keeps order."""
+    results: dict[int, FlightResult] = {}
+    if jobs <= 1:
+        for i, spec in enumerate(specs):
+            results[i] = run_flight(spec, log_dir)
+            if progress:
+                progress(len(results), len(specs), results[i])
+    else:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(run_flight, spec, str(log_dir)): i
+                       for i, spec in enumerate(specs)}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                try:
+                    results[i] = fut.result()
+                except Exception as exc:  # a worker that died
+                    results[i] = FlightResult(specs[i], f"error: worker failed: {exc}", 0.0)
+                if progress:
+                    progress(len(results), len(specs), results[i])
+    return [results[i] for i in range(len(specs))]
+
+
+def plan_flights(cases: Sequence[str], controllers: Sequence[str], seeds: Sequence[int],
+                 speed_factor: float, checks: Sequence[str]) -> list[FlightSpec]:
+    """The flights of an evaluation: every case × controller × seed, then the checks.
+
+    Checks fly the first case's first two controllers at the first seed again: ``repeat`` at
+    the same speed factor (reproducibility), ``speed-1`` in real time (faithfulness of the
+    speed factor).
+    """
+    specs = [FlightSpec(c, ctl, s, speed_factor) for c in cases for ctl in controllers
+             for s in seeds]
+    check_pairs = [(cases[0], ctl) for ctl in controllers[:2]] if cases else []
+    for check in checks:
+        for case, ctl in check_pairs:
+            if check == "repeat":
+                specs.append(FlightSpec(case, ctl, seeds[0], speed_factor, "repeat"))
+            elif check == "speed-1":
+                if speed_factor != 1.0:
+                    specs.append(FlightSpec(case, ctl, seeds[0], 1.0, "speed-1"))
+            else:
+                raise ValueError(f"unknown check {check!r}")
+    # Longest flights first keeps the parallel workers busy until the end.
+    return specs
+
+
+def _split_list(values: Sequence[str] | None, allowed: Sequence[str], what: str) -> list[str]:
+    if not values:
+        return list(allowed)
+    out: list[str] = []
+    for v in values:
+        for name in v.split(","):
+            name = name.strip()
+            if name and name not in allowed:
+                raise SystemExit(f"companion evaluate: unknown {what} {name!r} "
+                                 f"(choose from {', '.join(allowed)})")
+            if name and name not in out:
+                out.append(name)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``companion evaluate [--case C] [--controller K] [--seeds N] [--jobs J] ...``."""
+    parser = argparse.ArgumentParser(
+        prog="companion evaluate",
+        description="Fly the paper's wind cases and harder wind over the real link (bundled "
+                    "plant, MAVLink, MAVSDK), measure on the plant's ground truth, and write "
+                    "results.md, results.json and figures.")
+    parser.add_argument("--case", action="append", metavar="NAME",
+                        help=f"case(s), comma-separated or repeated (default all: "
+                             f"{', '.join(CASES)})")
+    parser.add_argument("--controller", action="append", metavar="NAME",
+                        help=f"controller(s) (default all: {', '.join(CONTROLLERS)})")
+    parser.add_argument("--seeds", type=int, default=1, metavar="K",
+                        help="fly each case with K seeds (Monte Carlo: mean ± spread); "
+                             "default 1")
+    parser.add_argument("--seed", type=int, default=0, metavar="N",
+                        help="first seed (default 0): seeds N .. N+K-1")
+    parser.add_argument("--jobs", type=int, default=DEFAULT_JOBS, metavar="J",
+                        help=f"flights in parallel, each with its own plant and ports "
+                             f"(default {DEFAULT_JOBS})")
+    parser.add_argument("--speed-factor", type=float, default=DEFAULT_SPEED_FACTOR,
+                        metavar="S", help=f"plant speed factor (default "
+                                          f"{DEFAULT_SPEED_FACTOR:g})")
+    parser.add_argument("--checks", default="repeat,speed-1", metavar="LIST",
+                        help="comma-separated: repeat (fly again, same seed), speed-1 (fly "
+                             "again at speed factor 1), or none (default repeat,speed-1)")
+    parser.add_argument("--out", type=Path, default=Path("docs"), metavar="DIR",
+                        help="where results.md, results.json and figures/ go (default docs)")
+    parser.add_argument("--logs", type=Path, default=None, metavar="DIR",
+                        help="keep every flight's logs here (default: a temporary folder)")
+    args = parser.parse_args(argv)
+    cases = _split_list(args.case, list(CASES), "case")
+    controllers = _split_list(args.controller, CONTROLLERS, "controller")
+    if args.seeds < 1 or args.jobs < 1 or not args.speed_factor > 0:
+        parser.error("--seeds and --jobs must be >= 1 and --speed-factor > 0")
+    checks = [] if args.checks.strip() in ("", "none") else [
+        c.strip() for c in args.checks.split(",") if c.strip()]
+    for c in checks:
+        if c not in ("repeat", "speed-1"):
+            parser.error(f"--checks: unknown check {c!r} (repeat, speed-1 or none)")
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    specs = plan_flights(cases, controllers, seeds, args.speed_factor, checks)
+    command = "companion evaluate " + " ".join(argv if argv is not None else sys.argv[1:])
+
+    def progress(done: int, total: int, r: FlightResult) -> None:
+        rms = r.metrics.get("hold_rms_3d_m", float("nan"))
+        print(f"[{done}/{total}] {r.spec.run_id}: {r.outcome}; hold RMS "
+              f"{100 * rms:.1f} cm; {r.wall_s:.1f} s wall", flush=True)
+
+    t0 = time.monotonic()
+    print(f"companion evaluate: {len(specs)} flights, {args.jobs} in parallel, speed factor "
+          f"{args.speed_factor:g}", flush=True)
+    with tempfile.TemporaryDirectory(prefix="companion-evaluate-") as tmp:
+        log_dir = args.logs if args.logs is not None else Path(tmp)
+        results = run_flights(specs, log_dir, jobs=args.jobs, progress=progress)
+        wall_s = time.monotonic() - t0
+        from companion.report import EvaluationRun, write_outputs
+        run = EvaluationRun(command=command, speed_factor=args.speed_factor, jobs=args.jobs,
+                            seeds=seeds, cases=cases, controllers=controllers,
+                            wall_s=wall_s, results=results)
+        written = write_outputs(run, args.out)
+    for path in written:
+        print(f"wrote {path}")
+    failed = [r for r in results if not r.ok]
+    print(f"{len(results) - len(failed)}/{len(results)} flights measured in {wall_s:.0f} s")
+    return 0 if not failed else 1

@@ -1,0 +1,82 @@
+"""The evaluation report from recorded flights (synthetic logs in the C2/C4 formats): no flying."""
+
+import json
+import math
+
+import pytest
+
+from companion import evaluate, report
+from companion.evaluate import FlightResult, FlightSpec
+from test_logs_synthetic import write_flight_log, write_ground_truth
+
+# Steady-state offsets (north, east, down) each controller is given in the synthetic flights.
+OFFSETS = {"mpc": (0.02, 0.02, 0.0), "mpc-offset-free": (0.002, 0.0, 0.0),
+           "lqr": (0.03, 0.0, 0.0), "pid": (0.0, 0.004, 0.0)}
+
+
+def _result(tmp_path, case, ctl, seed, purpose="main", speed=3.0, extra=0.0):
+    spec = FlightSpec(case, ctl, seed, speed, purpose)
+    off = tuple(o + extra for o in OFFSETS[ctl])
+    flight = write_flight_log(tmp_path / f"{spec.run_id}.flight.csv")
+    truth = write_ground_truth(tmp_path / f"{spec.run_id}.truth.csv", bias_ned_m=off)
+    return FlightResult(spec, "landed", 1.0, evaluate.measure(flight, truth), str(flight),
+                        str(truth), {"outcome": "landed"})
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("flights")
+    results = [_result(tmp, "paper-constant", ctl, 0) for ctl in evaluate.CONTROLLERS]
+    results.append(_result(tmp, "paper-constant", "mpc", 0, "repeat", extra=0.001))
+    results.append(_result(tmp, "paper-constant", "mpc", 0, "speed-1", speed=1.0, extra=0.02))
+    return report.EvaluationRun(
+        command="companion evaluate --case paper-constant", speed_factor=3.0, jobs=2, seeds=[0],
+        cases=["paper-constant"], controllers=list(evaluate.CONTROLLERS), wall_s=12.0,
+        results=results, commit="abc1234")
+
+
+def test_measure_reads_the_truth_and_the_loop(run):
+    m = run.results[0].metrics
+    assert m["rise_time_s.n"] == pytest.approx(0.3 * math.log((0.9 + 0.02) / (0.1 + 0.02)),
+                                               abs=0.01)
+    assert m["ss_error_3d_m"] == pytest.approx(math.hypot(0.02, 0.02), abs=1e-4)
+    assert m["solve_ms_p50"] == 1.5 and m["state_age_ms_p50"] == 4.0
+    assert m["loop_rate_hz"] == pytest.approx(20.0)
+    assert m["sp_interval_ms_p50"] == pytest.approx(50.0, abs=2.1)
+    assert m["failsafe"] == 0.0 and m["sp_rejected"] == 0.0
+    assert m["max_tilt_deg"] == pytest.approx(20.0, abs=0.1)
+
+
+def test_claims_from_the_aggregates(run):
+    agg = report.aggregate(run)
+    claim = report.offset_claim(agg)
+    row = claim["rows"][0]
+    assert row["offset_free_below_1cm"] and row["others_keep_offset"] == {"mpc": True,
+                                                                         "lqr": True}
+    assert claim["met"]
+    v = report.paper_verdicts(agg, "paper-constant")
+    assert v["rise_met"] and v["overshoot_met"] and v["rejected"]
+    checks = report.check_deltas(run)
+    assert [c["check"] for c in checks] == ["repeat", "speed-1"]
+    assert checks[0]["all_within"]  # 1 mm apart
+    assert not checks[1]["all_within"]  # 2 cm apart: beyond the 5 mm tolerance
+    assert report.dryden_ratios(agg)["rows"] == []
+
+
+def test_outputs_are_written(run, tmp_path):
+    paths = report.write_outputs(run, tmp_path / "docs")
+    names = sorted(p.name for p in paths)
+    assert names == sorted(["results.md", "results.json", "fig4a-positions.png",
+                            "fig4b-inputs.png", "controllers-paper-constant.png"])
+    md = (tmp_path / "docs" / "results.md").read_text()
+    assert "## The paper's cases" in md and "### paper-constant" in md
+    assert "Offset-free MPC against the steady offset" in md and "**met**" in md
+    assert "`companion evaluate --case paper-constant --controller mpc --seed 0" in md
+    assert "| speed-1 | paper-constant | mpc | 0 | 3 → 1 |" in md
+    assert "figures/fig4a-positions.png" in md
+    data = json.loads((tmp_path / "docs" / "results.json").read_text())
+    assert data["offset_free_claim"]["met"] is True
+    assert data["aggregates"]["paper-constant"]["lqr"]["ss_error_3d_m"]["median"] == \
+        pytest.approx(0.03, abs=1e-4)
+    assert all("/" not in f["truth_log"] for f in data["flights"])  # no machine paths
+    assert len(data["flights"]) == 6

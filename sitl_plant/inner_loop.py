@@ -20,6 +20,8 @@ from sitl_plant.vehicle import VehicleParams
 
 Rotors = tuple[float, float, float, float]
 
+_I_FADE_RADPS = math.radians(400.0)  # PX4 RateControl: no integration beyond this rate error
+
 
 def attitude_rate_setpoint(q: Quat, q_sp: Quat, gains_per_s: Vec3, yaw_weight: float,
                            rate_max_radps: Vec3, yaw_rate_ff_radps: float = 0.0) -> Vec3:
@@ -111,7 +113,10 @@ class AttitudeController:
             err = rate_sp[i] - rates_frd_radps[i]
             if integrate:
                 lim = self._i_lim[i]
-                self._integral[i] = max(-lim, min(lim, self._integral[i] + self._ki[i] * err * dt_s))
+                # PX4: weaken the integral for large rate errors (no bounce-back after a flip).
+                i_factor = max(0.0, 1.0 - (err / _I_FADE_RADPS) ** 2)
+                self._integral[i] = max(-lim, min(lim, self._integral[i]
+                                                  + i_factor * self._ki[i] * err * dt_s))
             else:
                 self._integral[i] = 0.0
             rate_dot = (rates_frd_radps[i] - prev[i]) / dt_s

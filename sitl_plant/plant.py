@@ -26,6 +26,8 @@ from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import VehicleParams
 from sitl_plant.wind import WindProcess
 
+_TAKEOFF_BRAKE_MPS2 = 1.0
+
 MODES = ("off", "attitude", "position", "land", "takeoff")
 """Plant control modes: rotors off; external attitude setpoint (offboard); hold/goto a position;
 land; take off to an altitude and hold."""
@@ -119,7 +121,7 @@ class Plant:
         self._pos_sp: Vec3 = (0.0, 0.0, self.ground_d_m)
         self._vel_ff: Vec3 = (0.0, 0.0, 0.0)
         self._yaw_sp = 0.0
-        self._climb_max: float | None = None
+        self._takeoff_target_d = self.ground_d_m
         self._wind_force: Vec3 = (0.0, 0.0, 0.0)
         self._wind_air: Vec3 = (0.0, 0.0, 0.0)
         self.set_scenario(scenario, time_origin_s=0.0)
@@ -155,6 +157,33 @@ class Plant:
             else:
                 self._force_procs.append(proc)
 
+    def place(self, pos_ned_m, *, vel_ned_mps=(0.0, 0.0, 0.0), q_ned_frd=QUAT_IDENTITY,
+              rates_frd_radps=(0.0, 0.0, 0.0), rotor_thrust_n=None) -> None:
+        """Put the vehicle into a given state (tests, or spawning in the air).
+
+        ``rotor_thrust_n`` defaults to hover-balanced rotors above the ground, stopped on it.
+        A position at or below the ground puts the vehicle at rest on the ground.
+        """
+        values = [*map(float, pos_ned_m), *map(float, vel_ned_mps), *map(float, q_ned_frd),
+                  *map(float, rates_frd_radps)]
+        if len(values) != 13 or not _finite(*values):
+            raise ValueError("place: need finite pos (3), vel (3), q (4) and rates (3)")
+        q = values[6:10]
+        n = math.sqrt(sum(c * c for c in q))
+        values[6:10] = [c / n for c in q]
+        self._landed = values[PD] >= self.ground_d_m
+        if self._landed:
+            values = rest_on_ground(values, self.ground_d_m)
+        if rotor_thrust_n is None:
+            each = 0.0 if self._landed else self.vehicle.mass_kg * self.vehicle.gravity_mps2 / 4
+            rotor_thrust_n = (each,) * 4
+        rotors = tuple(float(f) for f in rotor_thrust_n)
+        if len(rotors) != 4 or not _finite(*rotors):
+            raise ValueError(f"rotor_thrust_n: need 4 finite values, got {rotor_thrust_n!r}")
+        self._x, self._rotors, self._acc = values, rotors, (0.0, 0.0, 0.0)
+        self._att.reset()
+        self._pos.reset()
+
     # --- commands ---------------------------------------------------------------------------------
 
     def command_attitude(self, q_ned_frd, thrust_norm: float,
@@ -189,7 +218,7 @@ class Plant:
         if len(p) != 3 or not _finite(*p, yaw_rad):
             raise ValueError(f"pos_ned_m/yaw_rad: must be finite, got {pos_ned_m!r}, {yaw_rad!r}")
         self._enter("position")
-        self._pos_sp, self._vel_ff, self._yaw_sp, self._climb_max = p, (0.0, 0.0, 0.0), yaw_rad, None
+        self._pos_sp, self._vel_ff, self._yaw_sp = p, (0.0, 0.0, 0.0), yaw_rad
 
     def hold_position(self) -> None:
         """Hold the current position and heading (PX4 AUTO.LOITER / failsafe position hold)."""
@@ -203,7 +232,7 @@ class Plant:
         self._enter("land")
         self._pos_sp = (x[PN], x[PE], math.nan)
         self._vel_ff = (0.0, 0.0, self.vehicle.position_control.land_speed_mps)
-        self._yaw_sp, self._climb_max = self._yaw(), None
+        self._yaw_sp = self._yaw()
 
     def command_takeoff(self, altitude_m: float) -> None:
         """Climb at MPC_TKO_SPEED to ``altitude_m`` above the ground and hold there."""
@@ -211,10 +240,10 @@ class Plant:
             raise ValueError(f"altitude_m: must be > 0, got {altitude_m!r}")
         x = self._x
         self._enter("takeoff")
-        self._pos_sp = (x[PN], x[PE], self.ground_d_m - altitude_m)
+        self._takeoff_target_d = self.ground_d_m - altitude_m
+        self._pos_sp = (x[PN], x[PE], min(x[PD], self.ground_d_m))
         self._vel_ff = (0.0, 0.0, 0.0)
         self._yaw_sp = self._yaw()
-        self._climb_max = self.vehicle.position_control.takeoff_speed_mps
 
     def command_motors_off(self) -> None:
         """Disarmed: rotor commands 0, the rotors spin down with their time constant."""
@@ -295,6 +324,17 @@ class Plant:
             an, ae, ad = an + w[0], ae + w[1], ad + w[2]
         return (fn, fe, fd), (an, ae, ad)
 
+    def _advance_takeoff_reference(self, dt: float) -> None:
+        """Move the take-off setpoint up at MPC_TKO_SPEED, braking at 1 m/s² before the target
+        (a smooth reference as PX4's take-off trajectory, so the climb rate is the set one)."""
+        n, e, ref_d = self._pos_sp
+        remaining = ref_d - self._takeoff_target_d
+        speed = min(self.vehicle.position_control.takeoff_speed_mps,
+                    math.sqrt(2.0 * _TAKEOFF_BRAKE_MPS2 * max(remaining, 0.0)))
+        ref_d = max(self._takeoff_target_d, ref_d - speed * dt)
+        self._pos_sp = (n, e, ref_d)
+        self._vel_ff = (0.0, 0.0, -speed if ref_d > self._takeoff_target_d else 0.0)
+
     def step(self) -> GroundTruth:
         """Advance one physics step."""
         x, dt = self._x, self.dt_s
@@ -304,14 +344,15 @@ class Plant:
 
         mode = self._mode
         q = (x[6], x[7], x[8], x[9])
+        if mode == "takeoff":
+            self._advance_takeoff_reference(dt)
         if mode in ("position", "land", "takeoff"):
             if mode == "land" and self._landed:
                 self._q_sp, self._thrust_sp = quat_from_yaw(self._yaw_sp), 0.0
             else:
                 self._q_sp, self._thrust_sp = self._pos.update(
                     (x[0], x[1], x[2]), (x[3], x[4], x[5]), self._acc, self._pos_sp,
-                    self._vel_ff, self._yaw_sp, dt, climb_max_mps=self._climb_max,
-                    integrate=not self._landed)
+                    self._vel_ff, self._yaw_sp, dt, integrate=not self._landed)
         if mode == "off" or (mode == "land" and self._landed):
             self._att.reset()
             cmd = (0.0, 0.0, 0.0, 0.0)

@@ -61,7 +61,7 @@ class PositionController:
 
     def update(self, pos_ned_m: Vec3, vel_ned_mps: Vec3, acc_ned_mps2: Vec3,
                pos_sp_ned_m: Vec3, vel_ff_ned_mps: Vec3, yaw_sp_rad: float, dt_s: float, *,
-               climb_max_mps: float | None = None, integrate: bool = True) -> tuple[Quat, float]:
+               integrate: bool = True) -> tuple[Quat, float]:
         """Attitude setpoint and collective thrust (0..1) that drive the vehicle to the target."""
         p = self.p
         # Position → velocity setpoint.
@@ -72,8 +72,7 @@ class PositionController:
         if speed_xy > p.vel_max_xy_mps:
             vsp[0] *= p.vel_max_xy_mps / speed_xy
             vsp[1] *= p.vel_max_xy_mps / speed_xy
-        up = p.vel_max_up_mps if climb_max_mps is None else climb_max_mps
-        vsp[2] = max(-up, min(p.vel_max_down_mps, vsp[2]))
+        vsp[2] = max(-p.vel_max_up_mps, min(p.vel_max_down_mps, vsp[2]))
         self.velocity_setpoint_ned_mps = tuple(vsp)  # type: ignore[assignment]
 
         # Velocity → acceleration setpoint.

@@ -92,21 +92,22 @@ class AttitudeControlParams:
 
     Gains act in angular-acceleration units and are multiplied by the inertia to give torque, so
     they carry over to a vehicle of another size. Triples are (roll, pitch, yaw).
-    Defaults place the roll/pitch loop (with the 0.05 s motor lag) at a triple pole near 40 rad/s:
-    a 10° step reaches 90 % in about 0.13 s without overshoot.
+    Defaults place the roll/pitch loop (attitude P, rate P, rate D and the 0.05 s motor lag,
+    characteristic τ s³ + (1 + D) s² + P_r s + P_r P_a) at a triple pole at 50 rad/s: a 10° step
+    reaches 90 % in about 0.12 s with about 1 % overshoot. Yaw: triple pole at 12 rad/s.
     """
 
-    attitude_p_per_s: tuple[float, float, float] = (13.3, 13.3, 4.0)
+    attitude_p_per_s: tuple[float, float, float] = (16.7, 16.7, 4.0)
     """Attitude error (rad) → rate setpoint (rad/s), as MC_ROLL_P/MC_PITCH_P/MC_YAW_P."""
     yaw_weight: float = 0.4
     """Share of yaw in the attitude error, 0..1 (MC_YAW_WEIGHT): tilt comes first."""
     rate_max_degps: tuple[float, float, float] = (220.0, 220.0, 200.0)
     """Rate setpoint limits, deg/s (MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX)."""
-    rate_p_per_s: tuple[float, float, float] = (240.0, 240.0, 21.6)
+    rate_p_per_s: tuple[float, float, float] = (375.0, 375.0, 21.6)
     """Rate error (rad/s) → angular acceleration (rad/s²)."""
-    rate_i_per_s2: tuple[float, float, float] = (60.0, 60.0, 5.0)
+    rate_i_per_s2: tuple[float, float, float] = (20.0, 20.0, 2.0)
     """Integrated rate error (rad) → angular acceleration (rad/s²)."""
-    rate_d: tuple[float, float, float] = (5.0, 5.0, 0.8)
+    rate_d: tuple[float, float, float] = (6.5, 6.5, 0.8)
     """Measured angular acceleration (rad/s²) → angular acceleration command, dimensionless."""
     rate_integrator_limit_radps2: tuple[float, float, float] = (20.0, 20.0, 5.0)
     """Bound of the integral term's contribution, rad/s²."""

@@ -1,0 +1,91 @@
+"""The ground-truth CSV log of contract C2: true state, wind, tracked setpoint, mode, per step.
+
+``#`` comment lines (``key: value``: units, frames, scenario, seed, ...), one header row, then
+one row per physics step (or every k-th with ``log_rate_hz``). The writer only formats and
+writes; the server decides when to flush (at least once a second) and closes it on exit.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, TextIO
+
+from sitl_plant.rotation import euler_from_quat
+
+COLUMNS = (
+    "t_s", "mode", "armed", "landed", "failsafe",
+    "pos_n_m", "pos_e_m", "pos_d_m", "vel_n_mps", "vel_e_mps", "vel_d_mps",
+    "roll_rad", "pitch_rad", "yaw_rad", "q_w", "q_x", "q_y", "q_z",
+    "rate_x_radps", "rate_y_radps", "rate_z_radps",
+    "wind_force_n_n", "wind_force_e_n", "wind_force_d_n",
+    "wind_vel_n_mps", "wind_vel_e_mps", "wind_vel_d_mps",
+    "sp_roll_rad", "sp_pitch_rad", "sp_yaw_rad", "sp_thrust_norm",
+    "rotor1_n", "rotor2_n", "rotor3_n", "rotor4_n",
+    "sp_rx_t_s", "sp_rx_count", "sp_rejected_count",
+)
+
+_UNITS = (
+    "t_s: simulated time since start, s (= MAVLink time_boot_ms / 1000)",
+    "mode: PX4 flight mode name; armed, landed, failsafe: 0/1",
+    "pos_*_m, vel_*_mps: true position / velocity, NED relative to home, m, m/s",
+    "roll/pitch/yaw_rad: Z-Y-X Euler angles of q_ned_frd (FRD body to NED), rad",
+    "q_w..q_z: attitude quaternion q_ned_frd, scalar first",
+    "rate_*_radps: body rates, FRD, rad/s",
+    "wind_force_*_n: wind force on the centre of mass, NED, N",
+    "wind_vel_*_mps: air velocity (wind) acting through drag, NED, m/s",
+    "sp_*: attitude setpoint and collective thrust (0..1) the inner loop tracks",
+    "rotorN_n: rotor thrusts, N, PX4 quadx order (1 FR, 2 RL, 3 FL, 4 RR)",
+    "sp_rx_t_s: sim time of the last accepted SET_ATTITUDE_TARGET, s (nan: none yet)",
+    "sp_rx_count / sp_rejected_count: cumulative accepted / dropped setpoints",
+)
+
+_ROW = ",".join(["%.6f", "%s", "%d", "%d", "%d"] + ["%.6f"] * 30 + ["%.6f", "%d", "%d"]) + "\n"
+
+
+class GroundTruthLog:
+    """Writes ground-truth rows to an open text file, decimated to ``log_rate_hz`` if given."""
+
+    def __init__(self, out: TextIO, *, meta: Iterable[tuple[str, str]] = (),
+                 physics_dt_s: float, log_rate_hz: float | None = None) -> None:
+        if log_rate_hz is not None and not (math.isfinite(log_rate_hz) and log_rate_hz > 0):
+            raise ValueError(f"--log-rate-hz: must be > 0, got {log_rate_hz!r}")
+        self._out = out
+        self._every = 1 if log_rate_hz is None else max(1, round(1.0 / (log_rate_hz * physics_dt_s)))
+        self._count = 0
+        self.rows_written = 0
+        for key, value in meta:
+            out.write(f"# {key}: {value}\n")
+        for line in _UNITS:
+            out.write(f"# {line}\n")
+        out.write(",".join(COLUMNS) + "\n")
+
+    def write_batch(self, records: list, status) -> None:
+        """Write the records of one batch (``plant.GroundTruth``) with their session status."""
+        every = self._every
+        mode = status.mode
+        armed = int(status.armed)
+        failsafe = int(status.failsafe)
+        rx_t = status.sp_rx_t_s
+        rx_n = status.sp_rx_count
+        rej_n = status.sp_rejected_count
+        lines = []
+        for rec in records:
+            self._count += 1
+            if (self._count - 1) % every:
+                continue
+            roll, pitch, yaw = euler_from_quat(rec.q_ned_frd)
+            sp_roll, sp_pitch, sp_yaw = euler_from_quat(rec.sp_q_ned_frd)
+            p, v, q, w = rec.pos_ned_m, rec.vel_ned_mps, rec.q_ned_frd, rec.rates_frd_radps
+            f, a, r = rec.wind_force_ned_n, rec.wind_velocity_ned_mps, rec.rotor_thrust_n
+            lines.append(_ROW % (
+                rec.t_s, mode, armed, int(rec.landed), failsafe,
+                p[0], p[1], p[2], v[0], v[1], v[2], roll, pitch, yaw, q[0], q[1], q[2], q[3],
+                w[0], w[1], w[2], f[0], f[1], f[2], a[0], a[1], a[2],
+                sp_roll, sp_pitch, sp_yaw, rec.sp_thrust_norm, r[0], r[1], r[2], r[3],
+                rx_t, rx_n, rej_n))
+        if lines:
+            self._out.write("".join(lines))
+            self.rows_written += len(lines)
+
+    def flush(self) -> None:
+        self._out.flush()

@@ -1,0 +1,178 @@
+"""The plant's parameters: PX4 names and types, and their MAVLink wire encoding.
+
+PX4 sends every parameter in PARAM_VALUE's float field. REAL32 values are plain floats; INT32
+values travel *byte for byte* (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): the four bytes of
+the little-endian int32 are reinterpreted as a float, never converted. Parameters are listed
+(and indexed) in name order, as PX4 does.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from typing import Iterable
+
+from pymavlink.dialects.v20 import common as mavlink
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+
+_TYPE_NAMES = {REAL32: "REAL32", INT32: "INT32"}
+
+
+class ParamError(ValueError):
+    """A parameter write the plant refuses; the message names the parameter and why."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: its PX4 name, MAVLink type, default, limits and meaning."""
+
+    name: str
+    """PX4 name, at most 16 characters."""
+    param_type: int
+    """MAV_PARAM_TYPE_REAL32 or MAV_PARAM_TYPE_INT32."""
+    default: float | int
+    """Value at boot (after ``--param`` overrides)."""
+    description: str
+    """What it means, with its unit."""
+    min_value: float | None = None
+    """Smallest accepted value, inclusive; None = unbounded."""
+    max_value: float | None = None
+    """Largest accepted value, inclusive; None = unbounded."""
+    read_only: bool = False
+    """True for values fixed at start (airframe physics, system id): a write is refused."""
+
+    def __post_init__(self) -> None:
+        if not 0 < len(self.name) <= 16:
+            raise ValueError(f"parameter name {self.name!r}: must have 1 to 16 characters")
+        if self.param_type not in _TYPE_NAMES:
+            raise ValueError(f"{self.name}: unsupported parameter type {self.param_type}")
+
+    @property
+    def type_name(self) -> str:
+        """``REAL32`` or ``INT32``."""
+        return _TYPE_NAMES[self.param_type]
+
+
+def encode_wire_value(param_type: int, value: float | int) -> float:
+    """The float that carries ``value`` in PARAM_VALUE / PARAM_SET (bytewise for INT32)."""
+    if param_type == INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_wire_value(param_type: int, wire_value: float) -> float | int:
+    """The value a PARAM_SET float carries for a parameter of ``param_type`` (bytewise for INT32).
+
+    Raises ParamError if the float cannot carry a value of that type (a float NaN or infinity
+    for REAL32).
+    """
+    if param_type == INT32:
+        # Python floats are doubles: packing back to 4 bytes restores the sender's bytes exactly
+        # (except signalling-NaN bit patterns, which no PX4 INT32 parameter uses).
+        return struct.unpack("<i", struct.pack("<f", wire_value))[0]
+    if not math.isfinite(wire_value):
+        raise ParamError(f"value {wire_value} is not finite")
+    return float(wire_value)
+
+
+class ParamStore:
+    """The parameter table: values by name and by index, validated writes."""
+
+    def __init__(self, specs: Iterable[ParamSpec]) -> None:
+        ordered = sorted(specs, key=lambda spec: spec.name)
+        names = [spec.name for spec in ordered]
+        if len(set(names)) != len(names):
+            raise ValueError("duplicate parameter names")
+        self._specs = {spec.name: spec for spec in ordered}
+        self._names = names
+        self._index = {name: i for i, name in enumerate(names)}
+        self._values: dict[str, float | int] = {}
+        for spec in ordered:
+            self._values[spec.name] = self._checked(spec, spec.default)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._specs
+
+    @property
+    def names(self) -> list[str]:
+        """Parameter names in index order."""
+        return list(self._names)
+
+    def spec(self, name: str) -> ParamSpec:
+        """The spec of ``name``; KeyError if unknown."""
+        return self._specs[name]
+
+    def index_of(self, name: str) -> int:
+        """PARAM_VALUE.param_index of ``name``."""
+        return self._index[name]
+
+    def name_at(self, index: int) -> str | None:
+        """The name at ``index``, or None if out of range."""
+        if 0 <= index < len(self._names):
+            return self._names[index]
+        return None
+
+    def get(self, name: str) -> float | int:
+        """Current value (int for INT32, float for REAL32)."""
+        return self._values[name]
+
+    def set(self, name: str, value: float | int, *, force: bool = False) -> float | int:
+        """Validate and store ``value``; return the stored value.
+
+        ``force`` bypasses the read-only flag (used for ``--param`` at start). Raises ParamError
+        naming the parameter if the value is out of range, not finite or read-only.
+        """
+        spec = self._specs.get(name)
+        if spec is None:
+            raise ParamError(f"{name}: no such parameter")
+        if spec.read_only and not force:
+            raise ParamError(f"{name}: read-only (set it at start with --param or the vehicle file)")
+        self._values[name] = self._checked(spec, value)
+        return self._values[name]
+
+    def wire_value(self, name: str) -> float:
+        """The float PARAM_VALUE carries for ``name``."""
+        spec = self._specs[name]
+        return encode_wire_value(spec.param_type, self._values[name])
+
+    @staticmethod
+    def _checked(spec: ParamSpec, value: float | int) -> float | int:
+        if spec.param_type == INT32:
+            if isinstance(value, float) and not value.is_integer():
+                raise ParamError(f"{spec.name}: INT32 parameter needs an integer, got {value}")
+            value = int(value)
+            if not -(2**31) <= value < 2**31:
+                raise ParamError(f"{spec.name}: {value} does not fit in INT32")
+        else:
+            value = float(value)
+            if not math.isfinite(value):
+                raise ParamError(f"{spec.name}: value {value} is not finite")
+        if spec.min_value is not None and value < spec.min_value:
+            raise ParamError(f"{spec.name}: {value} is below the minimum {spec.min_value}")
+        if spec.max_value is not None and value > spec.max_value:
+            raise ParamError(f"{spec.name}: {value} is above the maximum {spec.max_value}")
+        return value
+
+
+def parse_param_assignment(text: str) -> tuple[str, str]:
+    """Split a ``NAME=VALUE`` command-line assignment; ValueError with the text if malformed."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip() or not value.strip():
+        raise ValueError(f"--param {text!r}: expected NAME=VALUE")
+    return name.strip().upper(), value.strip()
+
+
+def coerce_param_text(spec: ParamSpec, text: str) -> float | int:
+    """Turn command-line text into a value of the parameter's type; ParamError if it does not parse."""
+    try:
+        if spec.param_type == INT32:
+            return int(text, 0)
+        return float(text)
+    except ValueError:
+        raise ParamError(f"{spec.name}: cannot read {text!r} as {spec.type_name}") from None

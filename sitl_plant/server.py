@@ -1,0 +1,367 @@
+"""asyncio UDP adapter around :class:`~sitl_plant.session.PlantSession`.
+
+The only place that reads a clock or touches a socket. Simulated time is
+``(loop.time() - start) * speed_factor``; the session's timer is armed with ``loop.call_at``.
+Two UDP endpoints as PX4 SITL: the offboard-API link and the ground-station link. Optional
+seeded impairment delays, drops or duplicates datagrams in both directions (on simulated time).
+The ground-truth log is written as the physics runs and flushed twice a second.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from sitl_plant.groundtruth_log import GroundTruthLog
+from sitl_plant.impairment import ImpairmentConfig, LinkImpairment
+from sitl_plant.plant import Plant
+from sitl_plant.scenario import list_scenarios, load_scenario
+from sitl_plant.session import PlantSession, SessionConfig, parameter_specs
+from sitl_plant.streams import LINK_GCS, LINK_OFFBOARD, LINKS
+from sitl_plant.telemetry import Home
+from sitl_plant.vehicle import load_vehicle
+from sitl_plant.wind import wind_from_params
+
+LOG_FLUSH_PERIOD_S = 0.5  # wall seconds
+
+
+@dataclass(frozen=True)
+class ServerOptions:
+    """Everything ``sitl-plant serve`` takes (contract C2)."""
+
+    instance: int = 0
+    """PX4 SITL instance i: system id i+1, ports offset by i."""
+    speed_factor: float = 1.0
+    """Simulated seconds per wall second (PX4_SIM_SPEED_FACTOR)."""
+    scenario: str = "calm"
+    """Bundled scenario name or TOML file."""
+    vehicle: str | None = None
+    """Vehicle TOML file; None = bundled PX4 SIH quadx."""
+    home: Home = Home(47.397742, 8.545594, 488.0)
+    """Home position (lat deg, lon deg, alt m AMSL)."""
+    seed: int = 0
+    """Seed of the wind and the link impairment."""
+    log_path: str | None = None
+    """Ground-truth CSV path; None = no log."""
+    log_rate_hz: float | None = None
+    """Decimate the log to this rate (sim Hz); None = every physics step."""
+    bind: str = "127.0.0.1"
+    """Local address of both links."""
+    offboard_local_port: int | None = None
+    """Default 14580 + instance; 0 = ephemeral."""
+    offboard_remote_port: int | None = None
+    """Default 14540 + instance."""
+    gcs_local_port: int | None = None
+    """Default 18570 + instance; 0 = ephemeral."""
+    gcs_remote_port: int = 14550
+    """Where the ground-station link sends until a ground station talks to it."""
+    params: tuple[tuple[str, str], ...] = ()
+    """``--param NAME=VALUE`` assignments, as text."""
+    impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)
+    """Link impairment for both directions of both links."""
+    physics_rate_hz: float = 500.0
+    """Physics step rate, Hz (simulated)."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed_factor) and self.speed_factor > 0):
+            raise ValueError(f"--speed-factor: must be > 0, got {self.speed_factor!r}")
+        if not 0 <= self.instance <= 200:
+            raise ValueError(f"--instance: must be within 0..200, got {self.instance!r}")
+
+    @property
+    def ports(self) -> dict[str, tuple[int, int]]:
+        """(local, remote) port per link."""
+        i = self.instance
+        return {
+            LINK_OFFBOARD: (_default(self.offboard_local_port, 14580 + i),
+                            _default(self.offboard_remote_port, 14540 + i)),
+            LINK_GCS: (_default(self.gcs_local_port, 18570 + i), self.gcs_remote_port),
+        }
+
+    @property
+    def remote_host(self) -> str:
+        return "127.0.0.1" if self.bind in ("0.0.0.0", "127.0.0.1", "localhost") else self.bind
+
+
+def _default(value: int | None, fallback: int) -> int:
+    return fallback if value is None else value
+
+
+class SimClock:
+    """Simulated time from the loop's monotonic clock: ``(loop.time() - start) * speed``."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, speed_factor: float) -> None:
+        self._loop = loop
+        self._speed = speed_factor
+        self._start = loop.time()
+        self._last = 0.0
+
+    def now(self) -> float:
+        """Simulated seconds since start (never goes backwards)."""
+        self._last = max(self._last, (self._loop.time() - self._start) * self._speed)
+        return self._last
+
+    def loop_time_at(self, sim_s: float) -> float:
+        """Loop time at which simulated time reaches ``sim_s``."""
+        return self._start + sim_s / self._speed
+
+    def advance_to(self, sim_s: float) -> float:
+        """Treat ``sim_s`` as reached (a timer that fired a hair early); returns now()."""
+        self._last = max(self._last, sim_s)
+        return self.now()
+
+
+class _Endpoint(asyncio.DatagramProtocol):
+    def __init__(self, server: "PlantServer", link: str) -> None:
+        self._server = server
+        self._link = link
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self._server.datagram_received(self._link, data, (addr[0], addr[1]))
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable when nobody listens yet on the remote port: PX4 keeps sending too.
+        self._server.send_errors += 1
+
+
+def build_session(options: ServerOptions, *, unix_time_at_boot_s: float = 0.0) -> PlantSession:
+    """The plant and its session as ``options`` describe them (raises ValueError on bad options)."""
+    from sitl_plant.params import coerce_param_text, parse_param_assignment
+    vehicle = load_vehicle(options.vehicle)
+    scenario = load_scenario(options.scenario)
+    plant = Plant(vehicle, scenario, seed=options.seed, physics_rate_hz=options.physics_rate_hz)
+    ports = options.ports
+    host = options.remote_host
+    names = list_scenarios()
+    specs = {spec.name: spec for spec in parameter_specs(vehicle, options.instance, names)}
+    overrides = []
+    for name, text in options.params:
+        name, text = parse_param_assignment(f"{name}={text}")
+        spec = specs.get(name)
+        if spec is None:
+            raise ValueError(f"--param {name}: no such parameter")
+        if spec.read_only and name != "MAV_SYS_ID":
+            raise ValueError(f"--param {name}: fixed by the airframe; set it in a --vehicle file")
+        overrides.append((name, coerce_param_text(spec, text)))
+    config = SessionConfig(
+        instance=options.instance, home=options.home,
+        offboard_peer=(host, ports[LINK_OFFBOARD][1]), gcs_peer=(host, ports[LINK_GCS][1]),
+        unix_time_at_boot_s=unix_time_at_boot_s, param_overrides=tuple(overrides))
+    return PlantSession(plant, vehicle, config, scenario_names=names,
+                        scenario_loader=load_scenario, wind_builder=wind_from_params)
+
+
+class PlantServer:
+    """Runs a :class:`PlantSession` on two UDP endpoints with a simulated clock."""
+
+    def __init__(self, options: ServerOptions, session: PlantSession) -> None:
+        self.options = options
+        self.session = session
+        self.send_errors = 0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._clock: SimClock | None = None
+        self._endpoints: dict[str, _Endpoint] = {}
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_sim_s = math.inf
+        self._flush_handle: asyncio.TimerHandle | None = None
+        self._log_file: TextIO | None = None
+        self._log: GroundTruthLog | None = None
+        self._impair_in: dict[str, LinkImpairment] = {}
+        self._impair_out: dict[str, LinkImpairment] = {}
+        self.local_addresses: dict[str, tuple[str, int]] = {}
+        self.wall_start_s = 0.0
+
+    # --- life cycle -------------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Bind both links, open the log and start the clock."""
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        ports = self.options.ports
+        for link in LINKS:
+            endpoint = _Endpoint(self, link)
+            transport, _ = await loop.create_datagram_endpoint(
+                lambda endpoint=endpoint: endpoint, local_addr=(self.options.bind, ports[link][0]))
+            self._endpoints[link] = endpoint
+            sockname = transport.get_extra_info("sockname")
+            self.local_addresses[link] = (sockname[0], sockname[1])
+        impairment = self.options.impairment
+        if impairment.active:
+            seeds = np.random.SeedSequence([self.options.seed, 0x1A4E]).spawn(4)
+            for i, link in enumerate(LINKS):
+                self._impair_in[link] = LinkImpairment(impairment, np.random.default_rng(seeds[2 * i]))
+                self._impair_out[link] = LinkImpairment(impairment, np.random.default_rng(seeds[2 * i + 1]))
+        if self.options.log_path:
+            self._open_log(self.options.log_path)
+        self._clock = SimClock(loop, self.options.speed_factor)
+        self.wall_start_s = loop.time()
+        self._on_timer()
+        self._flush_handle = loop.call_later(LOG_FLUSH_PERIOD_S, self._periodic_flush)
+
+    def ready_line(self) -> str:
+        """The one line C2 prints once the sockets are bound."""
+        def pair(link: str) -> str:
+            host, port = self.local_addresses[link]
+            return f"{host}:{port}->{self.session.link_peer(link)[0]}:{self.session.link_peer(link)[1]}"
+        return (f"sitl-plant ready instance={self.options.instance} sysid={self.session.system_id} "
+                f"offboard={pair(LINK_OFFBOARD)} gcs={pair(LINK_GCS)} "
+                f"speed={float(self.options.speed_factor)}")
+
+    def close(self) -> None:
+        """Stop timers, write what the physics produced, close the log and the sockets."""
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        if self._flush_handle is not None:
+            self._flush_handle.cancel()
+            self._flush_handle = None
+        if self._clock is not None:
+            self.session.handle_timer(self._clock.now())
+            self.session.datagrams_to_send(self._clock.now())
+        self._write_log()
+        if self._log_file is not None:
+            self._log_file.flush()
+            self._log_file.close()
+            self._log_file = None
+        for endpoint in self._endpoints.values():
+            if endpoint.transport is not None:
+                endpoint.transport.close()
+
+    @property
+    def sim_time_s(self) -> float:
+        return self._clock.now() if self._clock else 0.0
+
+    # --- events -----------------------------------------------------------------------------------
+
+    def datagram_received(self, link: str, data: bytes, addr: tuple[str, int]) -> None:
+        if self._clock is None:
+            return
+        now = self._clock.now()
+        impair = self._impair_in.get(link)
+        if impair is None:
+            self._deliver(link, data, addr)
+            return
+        for arrival in impair.arrivals(now):
+            if arrival <= now:
+                self._deliver(link, data, addr)
+            else:
+                self._loop.call_at(self._clock.loop_time_at(arrival), self._deliver, link, data, addr)
+
+    def _deliver(self, link: str, data: bytes, addr: tuple[str, int]) -> None:
+        now = self._clock.now()
+        self.session.receive_datagram(data, link, addr, now)
+        self._after_session(now)
+
+    def _on_timer(self) -> None:
+        self._timer = None
+        now = self._clock.advance_to(self._timer_sim_s) if math.isfinite(self._timer_sim_s) else self._clock.now()
+        self._timer_sim_s = math.inf
+        self.session.handle_timer(now)
+        self._after_session(now)
+
+    def _after_session(self, now: float) -> None:
+        self._send(now)
+        self._write_log()
+        self._arm_timer()
+
+    def _arm_timer(self) -> None:
+        when = self.session.get_timer()
+        if self._timer is not None:
+            if when >= self._timer_sim_s:
+                return
+            self._timer.cancel()
+        self._timer_sim_s = when
+        self._timer = self._loop.call_at(self._clock.loop_time_at(when), self._on_timer)
+
+    def _send(self, now: float) -> None:
+        for link, addr, data in self.session.datagrams_to_send(now):
+            impair = self._impair_out.get(link)
+            if impair is None:
+                self._sendto(link, data, addr)
+                continue
+            for arrival in impair.arrivals(now):
+                if arrival <= now:
+                    self._sendto(link, data, addr)
+                else:
+                    self._loop.call_at(self._clock.loop_time_at(arrival), self._sendto, link, data, addr)
+
+    def _sendto(self, link: str, data: bytes, addr: tuple[str, int]) -> None:
+        transport = self._endpoints[link].transport
+        if transport is None or transport.is_closing():
+            return
+        try:
+            transport.sendto(data, addr)
+        except OSError:
+            self.send_errors += 1
+
+    # --- log --------------------------------------------------------------------------------------
+
+    def _open_log(self, path: str) -> None:
+        o = self.options
+        self._log_file = Path(path).open("w", encoding="utf-8", newline="")
+        meta = [
+            ("format", "sitl-plant ground truth (contract C2)"),
+            ("scenario", o.scenario),
+            ("seed", str(o.seed)),
+            ("vehicle", o.vehicle or "quadx (bundled)"),
+            ("instance", str(o.instance)),
+            ("speed_factor", f"{o.speed_factor:g}"),
+            ("physics_rate_hz", f"{o.physics_rate_hz:g}"),
+            ("home", f"{o.home.lat_deg:.7f},{o.home.lon_deg:.7f},{o.home.alt_m:.2f}"),
+            ("frames", "NED earth (origin = home), FRD body"),
+        ]
+        self._log = GroundTruthLog(self._log_file, meta=meta, physics_dt_s=1.0 / o.physics_rate_hz,
+                                   log_rate_hz=o.log_rate_hz)
+
+    def _write_log(self) -> None:
+        batches = self.session.pop_log_batches()
+        if self._log is None:
+            return
+        for records, status in batches:
+            self._log.write_batch(records, status)
+
+    def _periodic_flush(self) -> None:
+        if self._log_file is not None:
+            self._log_file.flush()
+        self._flush_handle = self._loop.call_later(LOG_FLUSH_PERIOD_S, self._periodic_flush)
+
+
+async def serve(options: ServerOptions, *, stop: asyncio.Event | None = None,
+                out: TextIO = sys.stdout) -> int:
+    """Run the plant until ``stop`` is set (SIGINT/SIGTERM in the CLI); print the ready line."""
+    session = build_session(options, unix_time_at_boot_s=time.time())
+    server = PlantServer(options, session)
+    stop = stop or asyncio.Event()
+    try:
+        await server.start()
+    except OSError as exc:
+        server.close()
+        raise ValueError(f"cannot bind {options.bind}: {exc.strerror or exc}") from None
+    print(server.ready_line(), file=out, flush=True)
+    try:
+        await stop.wait()
+    finally:
+        loop = asyncio.get_running_loop()
+        wall = loop.time() - server.wall_start_s
+        sim = server.sim_time_s
+        server.close()
+        c = session.counters
+        print(f"sitl-plant stopped: sim {sim:.2f} s in wall {wall:.2f} s; received "
+              f"{c.datagrams_received} datagrams ({c.malformed} malformed, {c.wrong_target} for "
+              f"other targets), sent {c.datagrams_sent}; setpoints {c.setpoints_accepted} "
+              f"accepted, {c.setpoints_rejected} rejected; failsafes {c.failsafes}"
+              + (f"; {c.handler_errors} handler errors, last: {session.last_handler_error}"
+                 if c.handler_errors else ""),
+              file=sys.stderr, flush=True)
+    return 0

@@ -1,0 +1,220 @@
+"""Test helpers for the plant server: spawn it on free 127.0.0.1 ports, talk raw MAVLink to it.
+
+``PlantProcess`` starts ``python -m sitl_plant`` as a subprocess, waits for the ready line of
+contract C2 and always terminates it. ``MavClient`` is a tiny pymavlink client over a plain UDP
+socket (the generated codec, not mavutil) with sim-time aware waits.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+READY = re.compile(
+    r"sitl-plant ready instance=(\d+) sysid=(\d+) "
+    r"offboard=([\d.]+):(\d+)->([\d.]+):(\d+) gcs=([\d.]+):(\d+)->([\d.]+):(\d+) speed=(\S+)")
+
+
+@dataclass(frozen=True)
+class Ready:
+    """What the ready line says."""
+
+    instance: int
+    sysid: int
+    offboard_local: tuple[str, int]
+    offboard_remote: tuple[str, int]
+    gcs_local: tuple[str, int]
+    gcs_remote: tuple[str, int]
+    speed: float
+
+
+def parse_ready(line: str) -> Ready:
+    m = READY.search(line)
+    if not m:
+        raise ValueError(f"not a ready line: {line!r}")
+    g = m.groups()
+    return Ready(int(g[0]), int(g[1]), (g[2], int(g[3])), (g[4], int(g[5])),
+                 (g[6], int(g[7])), (g[8], int(g[9])), float(g[10]))
+
+
+def free_udp_socket() -> socket.socket:
+    """A UDP socket bound to a free 127.0.0.1 port."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    return sock
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago."""
+    with free_udp_socket() as sock:
+        return sock.getsockname()[1]
+
+
+class PlantProcess:
+    """``python -m sitl_plant`` on ephemeral local ports; use as a context manager."""
+
+    def __init__(self, *args: str, offboard_remote_port: int, gcs_remote_port: int,
+                 log_path: Path | None = None, start_timeout_s: float = 20.0) -> None:
+        self.cmd = [sys.executable, "-m", "sitl_plant", "--bind", "127.0.0.1",
+                    "--offboard-local-port", "0", "--gcs-local-port", "0",
+                    "--offboard-remote-port", str(offboard_remote_port),
+                    "--gcs-remote-port", str(gcs_remote_port), *args]
+        if log_path is not None:
+            self.cmd += ["--log", str(log_path)]
+        self.log_path = log_path
+        self.start_timeout_s = start_timeout_s
+        self.proc: subprocess.Popen | None = None
+        self.ready: Ready | None = None
+        self.ready_line = ""
+        self.stderr = ""
+        self.returncode: int | None = None
+
+    def __enter__(self) -> "PlantProcess":
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=env)
+        try:
+            ready, _, _ = select.select([self.proc.stdout], [], [], self.start_timeout_s)
+            line = self.proc.stdout.readline() if ready else ""
+            self.ready_line = line.strip()
+            self.ready = parse_ready(self.ready_line)
+        except Exception:
+            self.stop()
+            raise RuntimeError(f"plant did not start: {self.ready_line!r}\n{self.stderr}")
+        return self
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> int:
+        """Signal the server, wait for it to exit (kill if it hangs); return its exit code."""
+        proc = self.proc
+        if proc is None:
+            return -1
+        if proc.poll() is None:
+            proc.send_signal(sig)
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        _, self.stderr = proc.communicate()
+        self.returncode = proc.returncode
+        return proc.returncode
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+class MavClient:
+    """A raw MAVLink endpoint on a UDP socket (system 255 or as given)."""
+
+    def __init__(self, sock: socket.socket, remote: tuple[str, int] | None = None, *,
+                 system_id: int = 255, component_id: int = mavlink.MAV_COMP_ID_MISSIONPLANNER,
+                 mav_type: int = mavlink.MAV_TYPE_GCS) -> None:
+        self.sock = sock
+        self.sock.setblocking(False)
+        self.remote = remote
+        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.mav_type = mav_type
+        self.last_time_boot_s = 0.0
+        self.received: list = []
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def send(self, message) -> None:
+        self.sock.sendto(message.pack(self.mav), self.remote)
+        self.mav.seq = (self.mav.seq + 1) % 256
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.remote)
+
+    def heartbeat(self) -> None:
+        self.send(mavlink.MAVLink_heartbeat_message(self.mav_type, mavlink.MAV_AUTOPILOT_INVALID,
+                                                    0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+
+    def command_long(self, command: int, *params: float, target_system: int = 1,
+                     target_component: int = 1) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(mavlink.MAVLink_command_long_message(target_system, target_component, command,
+                                                       0, *p))
+
+    def set_attitude(self, q, thrust: float, *, type_mask: int = 7, target_system: int = 1,
+                     time_boot_ms: int = 0) -> None:
+        self.send(mavlink.MAVLink_set_attitude_target_message(
+            time_boot_ms, target_system, 1, type_mask, list(q), 0.0, 0.0, 0.0, thrust))
+
+    def poll(self, timeout_s: float = 0.0) -> list:
+        """Messages that arrived within ``timeout_s`` (wall); updates the vehicle's clock."""
+        out = []
+        deadline = time.monotonic() + timeout_s
+        while True:
+            wait = max(0.0, deadline - time.monotonic())
+            ready, _, _ = select.select([self.sock], [], [], wait)
+            if not ready:
+                return out
+            while True:
+                try:
+                    data, addr = self.sock.recvfrom(65536)
+                except BlockingIOError:
+                    break
+                if self.remote is None:
+                    self.remote = addr
+                for msg in self.parser.parse_buffer(data) or []:
+                    if isinstance(msg, mavlink.MAVLink_bad_data):
+                        continue
+                    t = getattr(msg, "time_boot_ms", None)
+                    if t is not None:
+                        self.last_time_boot_s = max(self.last_time_boot_s, t / 1000.0)
+                    out.append(msg)
+            self.received.extend(out)
+            if out and timeout_s == 0.0:
+                return out
+            if time.monotonic() >= deadline:
+                return out
+
+    def wait_for(self, predicate, timeout_s: float = 5.0):
+        """First received message with ``predicate(msg)`` true, within ``timeout_s`` wall; or None."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for msg in self.poll(min(0.05, max(0.0, deadline - time.monotonic()))):
+                if predicate(msg):
+                    return msg
+        return None
+
+    def wait_type(self, type_name: str, timeout_s: float = 5.0, where=lambda m: True):
+        return self.wait_for(lambda m: m.get_type() == type_name and where(m), timeout_s)
+
+    def wait_ack(self, command: int, timeout_s: float = 3.0):
+        return self.wait_type("COMMAND_ACK", timeout_s, lambda m: m.command == command)
+
+    def sim_time_s(self) -> float:
+        """Latest vehicle time seen in telemetry (time_boot_ms), s."""
+        return self.last_time_boot_s
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """q_ned_frd (w, x, y, z) from Z-Y-X Euler angles, rad (test side's own helper)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+LEVEL = (1.0, 0.0, 0.0, 0.0)

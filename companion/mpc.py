@@ -35,6 +35,10 @@ from companion.tuning import Tuning, TuningError, field_path
 _SLACK_QUADRATIC = 1.0  # small quadratic weight on the slacks, for OSQP's conditioning
 _INF = np.inf
 _S = osqp.SolverStatus
+OSQP_FIXED_SETTINGS = dict(adaptive_rho=True, adaptive_rho_interval=25)
+"""OSQP settings that are not tuning parameters (fixed interval: deterministic iterations)."""
+_RELAXABLE = (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE, _S.OSQP_TIME_LIMIT_REACHED,
+              _S.OSQP_MAX_ITER_REACHED)  # a hard terminal set then gets a second, relaxed solve
 REACHABILITY_STEP_M = 1.0
 """A hard terminal set must be reachable from rest this far from the reference (m, per axis)."""
 
@@ -139,13 +143,16 @@ class MpcController:
         self._q[self._it] = t.terminal_slack_penalty
         if self.terminal_set is None or t.terminal_set == "hard":
             self._u[self._row_slack + n] = 0.0
+        # a hard terminal set may need two solves (hard, then relaxed): each gets half the budget
+        hard = self.terminal_set is not None and t.terminal_set == "hard"
+        self._attempt_budget_s = t.time_budget_s / 2 if hard else t.time_budget_s
         self._solver = osqp.OSQP()
         self._solver.setup(
             self._p_mat, self._q, self._a_mat, self._l, self._u, verbose=False,
             warm_starting=True, polishing=t.osqp_polish, eps_abs=t.osqp_eps_abs,
             eps_rel=t.osqp_eps_rel, max_iter=t.osqp_max_iter,
-            check_termination=t.osqp_check_termination, time_limit=t.time_budget_s,
-            adaptive_rho=True, adaptive_rho_interval=25)
+            check_termination=t.osqp_check_termination, time_limit=self._attempt_budget_s,
+            **OSQP_FIXED_SETTINGS)
 
     @property
     def variable_count(self) -> int:
@@ -198,7 +205,9 @@ class MpcController:
         """Solve the CFTOC from ``x`` towards ``reference`` (rows at ``t + k ts_s``)."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
         n = self.horizon
-        rows = reference_rows(reference, n + 1)
+        rows = reference_rows(reference, n + 1).copy()
+        reach = self.tuning.reference_distance_max_m
+        rows[:, :3] = x[:3] + np.clip(rows[:, :3] - x[:3], -reach, reach)
         d = np.zeros(3)
         if self._observer is not None:
             self._observer.update(x, u_prev)
@@ -212,8 +221,7 @@ class MpcController:
             res = self._solver.solve(raise_error=False)
             status_val, iterations = res.info.status_val, res.info.iter
             relaxed = False
-            if status_val in (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE) \
-                    and self.terminal_set is not None and self.tuning.terminal_set == "hard":
+            if status_val in _RELAXABLE and self.terminal_set is not None and self.tuning.terminal_set == "hard":
                 self._set_terminal_slack_upper(_INF)
                 try:
                     res = self._solver.solve(raise_error=False)

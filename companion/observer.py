@@ -28,7 +28,8 @@ class DisturbanceObserver:
 
     def __init__(self, tuning: Tuning) -> None:
         dt = tuning.control_dt_s
-        self.model: LinearModel = linear_model(tuning.mass_kg, dt, tuning.discretisation)
+        # exact ZOH whatever the MPC uses: the filter models the sampled plant, not the predictor
+        self.model: LinearModel = linear_model(tuning.mass_kg, dt, "zoh")
         m = self.model
         self._a = np.block([[m.a, m.bd], [np.zeros((3, STATE_SIZE)), np.eye(3)]])
         self._b = np.vstack([m.b, np.zeros((3, INPUT_SIZE))])

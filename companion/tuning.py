@@ -67,6 +67,10 @@ class Tuning:
     """Exact-penalty weight on the largest state-constraint violation of each stage (per m or m/s)."""
     terminal_slack_penalty: float = 1.0e4
     """Exact-penalty weight on the terminal-set violation when ``terminal_set = "soft"``."""
+    reference_distance_max_m: float = 2.0
+    """Reference rows farther than this from the current position (per axis, m) are pulled in
+    to this distance (a "carrot"), so far waypoints neither make the QP ill-conditioned nor
+    overpower the velocity bound; ``inf`` disables it."""
 
     # [limits]
     pos_abs_max_m: float = 1000.0
@@ -186,7 +190,7 @@ _TABLES: dict[str, tuple[str, ...]] = {
     "vehicle": ("mass_kg", "rotor_count", "rotor_thrust_max_n"),
     "model": ("ts_s", "control_dt_s", "discretisation"),
     "mpc": ("horizon_steps", "state_cost_q", "input_cost_r", "terminal_set",
-            "state_slack_penalty", "terminal_slack_penalty"),
+            "state_slack_penalty", "terminal_slack_penalty", "reference_distance_max_m"),
     "limits": ("pos_abs_max_m", "vel_abs_max_mps", "tilt_abs_max_deg", "dc_abs_max_n",
                "tilt_rate_max_degps", "dc_rate_max_nps"),
     "observer": ("observer_pos_noise_m", "observer_vel_noise_mps", "observer_accel_noise_mps2",
@@ -209,6 +213,8 @@ def _fail(name: str, message: str) -> TuningError:
 
 
 def _validate(t: Tuning) -> None:
+    if not (isinstance(t.reference_distance_max_m, (int, float)) and t.reference_distance_max_m > 0):
+        raise _fail("reference_distance_max_m", f"must be > 0 (inf disables), got {t.reference_distance_max_m!r}")
     positive = ("mass_kg", "rotor_thrust_max_n", "ts_s", "control_dt_s", "state_slack_penalty",
                 "terminal_slack_penalty", "pos_abs_max_m", "vel_abs_max_mps", "tilt_abs_max_deg",
                 "dc_abs_max_n", "tilt_rate_max_degps", "dc_rate_max_nps", "observer_pos_noise_m",

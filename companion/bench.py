@@ -1,0 +1,120 @@
+"""``companion bench``: MPC solve-time distribution over closed-loop steps, per horizon.
+
+Flies the linear model (the paper's plant, exact ZOH at ``control_dt_s``) through the paper's
+manoeuvre repeated (hover -> +1 m north, east and up -> back, every 5 s) in zero-mean Gaussian
+force wind, and times every ``Controller.step`` with ``time.perf_counter`` (this command is a
+shell; the controllers themselves never read a clock). Prints p50/p99/max per configuration
+and the growth with N; ``--json FILE`` also writes the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import platform
+import sys
+import time
+
+import numpy as np
+
+from companion.controllers import make_controller
+from companion.model import linear_model, step as model_step
+from companion.tuning import Tuning, TuningError, load_tuning
+
+HORIZONS = (5, 10, 20, 50, 100)
+CONFIGS = (  # (label, controller name, terminal_set)
+    ("terminal=hard", "mpc", "hard"),
+    ("terminal=none", "mpc", "none"),
+    ("terminal=hard+observer", "mpc-offset-free", "hard"),
+)
+WIND_SIGMA_N = 0.1
+
+
+def closed_loop_times(tuning: Tuning, name: str, steps: int, seed: int = 0) -> dict:
+    """Time ``steps`` closed-loop controller steps; returns the figures of one configuration."""
+    controller = make_controller(name, tuning)
+    plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
+    rng = np.random.default_rng(seed)
+    period = int(round(5.0 / tuning.control_dt_s))
+    goals = (np.zeros(6), np.array([1.0, 1.0, -1.0, 0.0, 0.0, 0.0]))
+    x, u = np.zeros(6), np.zeros(3)
+    times, iterations, fallbacks, statuses = [], [], 0, {}
+    for k in range(steps):
+        reference = goals[(k // period) % 2]
+        t0 = time.perf_counter()
+        out = controller.step(x, reference, u)
+        times.append(time.perf_counter() - t0)
+        iterations.append(out.iterations)
+        fallbacks += out.fallback
+        statuses[out.status] = statuses.get(out.status, 0) + 1
+        u = out.u
+        x = model_step(plant, x, u, rng.normal(0.0, WIND_SIGMA_N, 3) / tuning.mass_kg)
+    ms = np.array(times) * 1e3
+    it = np.array(iterations)
+    return {
+        "steps": steps, "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(ms.max()), "mean_ms": float(ms.mean()), "iter_p50": float(np.percentile(it, 50)),
+        "iter_p99": float(np.percentile(it, 99)), "iter_max": int(it.max()), "fallbacks": int(fallbacks),
+        "statuses": statuses,
+        "variables": getattr(controller, "variable_count", None),
+        "constraints": getattr(controller, "constraint_count", None),
+        "terminal_facets": getattr(getattr(controller, "terminal_set", None), "facets", None),
+    }
+
+
+def growth_exponent(horizons: list[int], values: list[float]) -> float:
+    """Least-squares slope of log(value) against log(N): 1 means linear growth."""
+    return float(np.polyfit(np.log(horizons), np.log(values), 1)[0])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``companion bench``."""
+    parser = argparse.ArgumentParser(prog="companion bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--tuning", default="default", help="profile name or TOML file (default: default)")
+    parser.add_argument("--steps", type=int, default=2000, help="closed-loop steps per configuration (default 2000)")
+    parser.add_argument("--horizons", default=",".join(map(str, HORIZONS)), help="comma-separated N values")
+    parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    args = parser.parse_args(argv)
+    base = load_tuning(args.tuning)
+    horizons = [int(v) for v in args.horizons.split(",")]
+    results = []
+    print(f"companion bench: {args.steps} closed-loop steps per row, control_dt_s={base.control_dt_s}, "
+          f"ts_s={base.ts_s}, eps_abs={base.osqp_eps_abs}, python {platform.python_version()}")
+    print(f"{'configuration':24s} {'N':>4s} {'vars':>5s} {'rows':>5s} {'facets':>6s} {'p50 ms':>8s} "
+          f"{'p99 ms':>8s} {'max ms':>8s} {'iter p50':>8s} {'iter p99':>8s} {'fallback':>8s}")
+    for label, name, terminal in CONFIGS:
+        for n in horizons:
+            tuning = dataclasses.replace(base, horizon_steps=n, terminal_set=terminal)
+            try:
+                row = closed_loop_times(tuning, name, args.steps)
+            except TuningError as exc:
+                print(f"{label:24s} {n:4d} skipped: {exc}", flush=True)
+                continue
+            row.update(configuration=label, controller=name, horizon_steps=n, terminal_set=terminal)
+            results.append(row)
+            print(f"{label:24s} {n:4d} {row['variables']:5d} {row['constraints']:5d} "
+                  f"{row['terminal_facets'] or 0:6d} {row['p50_ms']:8.3f} {row['p99_ms']:8.3f} "
+                  f"{row['max_ms']:8.3f} {row['iter_p50']:8.0f} {row['iter_p99']:8.0f} {row['fallbacks']:8d}",
+                  flush=True)
+    growth = {}
+    if len(horizons) > 1:
+        print("growth with N (slope of log p50 vs log N; 1 = linear):")
+        for label, _, _ in CONFIGS:
+            rows = [r for r in results if r["configuration"] == label]
+            if len(rows) < 2:
+                continue
+            slope = growth_exponent([r["horizon_steps"] for r in rows], [r["p50_ms"] for r in rows])
+            ratio = rows[-1]["p50_ms"] / rows[0]["p50_ms"]
+            growth[label] = {"p50_slope": slope, "p50_ratio_last_first": ratio}
+            print(f"  {label:24s} slope {slope:.2f}, p50 N={rows[-1]['horizon_steps']} / N={rows[0]['horizon_steps']} = {ratio:.1f}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"tuning": args.tuning, "steps": args.steps, "results": results, "growth": growth,
+                       "python": platform.python_version(), "machine": platform.machine()}, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,67 @@
+"""Eq. (1) in NED: every sign checked against a rotation of the body thrust vector."""
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.model import GRAVITY_MPS2, continuous_matrices, discretise, linear_model, step
+from companion.setpoint import quaternion_from_euler, rotation_from_quaternion
+
+
+def nonlinear_acceleration(roll: float, pitch: float, dc_n: float, mass_kg: float) -> np.ndarray:
+    """NED acceleration of a rigid body with FRD thrust [0, 0, -T], T = (m g + dc) / (cos r cos p)."""
+    thrust = (mass_kg * GRAVITY_MPS2 + dc_n) / (math.cos(roll) * math.cos(pitch))
+    rot = rotation_from_quaternion(quaternion_from_euler(roll, pitch, 0.0))
+    return (rot @ np.array([0.0, 0.0, -thrust]) + np.array([0.0, 0.0, mass_kg * GRAVITY_MPS2])) / mass_kg
+
+
+@pytest.mark.parametrize("u", [(0.0, -0.01, 0.0), (0.01, 0.0, 0.0), (0.0, 0.0, 0.3), (0.008, 0.005, -0.2)])
+def test_linear_acceleration_matches_rotated_thrust(u):
+    mass = 1.3
+    ac, bc, _ = continuous_matrices(mass)
+    linear = (bc @ np.array(u))[3:]
+    exact = nonlinear_acceleration(*u, mass)
+    np.testing.assert_allclose(linear, exact, atol=2e-3 * max(1.0, np.abs(exact).max()))
+
+
+def test_named_signs():
+    _, bc, _ = continuous_matrices(1.0)
+    nose_down = bc @ np.array([0.0, -0.1, 0.0])
+    right_roll = bc @ np.array([0.1, 0.0, 0.0])
+    more_thrust = bc @ np.array([0.0, 0.0, 1.0])
+    assert nose_down[3] > 0 and nose_down[4] == 0  # north
+    assert right_roll[4] > 0 and right_roll[3] == 0  # east
+    assert more_thrust[5] < 0  # up = -down
+
+
+def test_euler_and_zoh_of_the_double_integrator():
+    dt = 0.1
+    ac, bc, _ = continuous_matrices(2.0)
+    a_e, b_e = discretise(ac, bc, dt, "euler")
+    a_z, b_z = discretise(ac, bc, dt, "zoh")
+    np.testing.assert_allclose(a_e, a_z)  # A is exact for a double integrator either way
+    np.testing.assert_allclose(b_e[:3], 0.0)  # Euler: no position effect within the step
+    np.testing.assert_allclose(b_z[:3], 0.5 * dt**2 * bc[3:], atol=1e-12)
+    np.testing.assert_allclose(b_z[3:], dt * bc[3:], atol=1e-12)
+
+
+def test_zoh_step_is_exact_for_constant_input():
+    model = linear_model(1.0, 0.05, "zoh")
+    u = np.array([0.1, -0.2, 0.5])
+    acc = continuous_matrices(1.0)[1][3:] @ u
+    x = np.zeros(6)
+    for _ in range(20):
+        x = step(model, x, u, d_mps2=np.array([0.1, 0.0, 0.0]))
+    t = 1.0
+    np.testing.assert_allclose(x[:3], 0.5 * (acc + [0.1, 0, 0]) * t**2, atol=1e-12)
+    np.testing.assert_allclose(x[3:], (acc + [0.1, 0, 0]) * t, atol=1e-12)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="mass_kg"):
+        continuous_matrices(0.0)
+    with pytest.raises(ValueError, match="dt_s"):
+        linear_model(1.0, -0.1)
+    with pytest.raises(ValueError, match="discretisation"):
+        linear_model(1.0, 0.1, "rk4")

@@ -1,0 +1,135 @@
+"""The MPC: textbook check against LQR, fallback path, outputs always finite and in bounds."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.linalg import solve_discrete_are
+
+from companion.controllers import make_controller
+from companion.invariant import CACHE_ENV_VAR
+from companion.model import linear_model
+from companion.mpc import MpcController
+from companion.tuning import Tuning
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _cache(tmp_path_factory):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(CACHE_ENV_VAR, str(tmp_path_factory.mktemp("oinf")))
+        yield
+
+
+def unconstrained(**changes) -> Tuning:
+    return dataclasses.replace(
+        Tuning(), control_dt_s=0.1, terminal_set="none", pos_abs_max_m=1e6, vel_abs_max_mps=1e6,
+        tilt_abs_max_deg=89.0, dc_abs_max_n=1e6, rotor_thrust_max_n=1e6, tilt_rate_max_degps=1e8,
+        dc_rate_max_nps=1e8, osqp_eps_abs=1e-9, osqp_eps_rel=1e-9, osqp_max_iter=200000,
+        osqp_polish=True, time_budget_s=5.0, **changes)
+
+
+@pytest.mark.parametrize("horizon", [1, 5, 30])
+def test_unconstrained_first_move_is_minus_k_x(horizon):
+    t = unconstrained(horizon_steps=horizon)
+    model = linear_model(t.mass_kg, t.ts_s)
+    # textbook answer, independent of the code under test
+    p = solve_discrete_are(model.a, model.b, t.q, t.r)
+    k = np.linalg.solve(t.r + model.b.T @ p @ model.b, model.b.T @ p @ model.a)
+    mpc = MpcController(t)
+    rng = np.random.default_rng(horizon)
+    for _ in range(3):
+        x = rng.normal(0, 0.05, 6)
+        out = mpc.step(x, np.zeros(6), -k @ x)  # u_prev irrelevant here
+        assert out.status == "optimal"
+        np.testing.assert_allclose(out.u, -k @ x, atol=1e-5)
+        np.testing.assert_allclose(out.predicted_x[0], x, atol=1e-7)
+
+
+def test_reference_preview_and_tracking_of_a_moving_reference():
+    t = unconstrained(horizon_steps=10)
+    mpc = MpcController(t)
+    still = mpc.step(np.zeros(6), np.zeros(6), np.zeros(3)).u
+    mpc.reset()
+    ramp = np.array([[0.1 * k * t.ts_s, 0, 0, 0.1, 0, 0] for k in range(11)])
+    moving = mpc.step(np.zeros(6), ramp, np.zeros(3))
+    assert np.allclose(still, 0, atol=1e-6)
+    assert moving.u[1] < -1e-3  # nose down to follow the reference going north
+    assert moving.predicted_x.shape == (11, 6)
+
+
+def test_far_reference_is_pulled_in_and_flown_at_full_rate():
+    t = Tuning()
+    mpc = make_controller("mpc", t)
+    out = mpc.step(np.array([0, 0, 0, 0, 0, 0.0]), np.array([5.0, -5.0, -5.0, 0, 0, 0]), np.zeros(3))
+    du = t.u_rate_max_per_s * t.control_dt_s
+    assert np.all(np.abs(out.u) <= du + 1e-12)
+    assert np.all(np.abs(out.u) >= du * 0.99)  # a far reference saturates the rate
+
+
+def test_forced_solver_failure_falls_back_to_saturated_lqr():
+    t = dataclasses.replace(Tuning(), osqp_max_iter=1)
+    mpc = MpcController(t)
+    x = np.array([0.3, -0.2, 0.1, 0.0, 0.5, 0.0])
+    out = mpc.step(x, np.zeros(6), np.zeros(3))
+    assert out.fallback and out.status.startswith("fallback: ") and out.predicted_x is None
+    lo = np.maximum(t.u_min, -t.u_rate_max_per_s * t.control_dt_s)
+    hi = np.minimum(t.u_max, t.u_rate_max_per_s * t.control_dt_s)
+    expected = np.clip(-mpc._fallback_k @ x, lo, hi)
+    np.testing.assert_allclose(out.u, expected)
+
+
+def test_time_budget_exceeded_falls_back():
+    mpc = MpcController(dataclasses.replace(Tuning(), time_budget_s=1e-7))
+    out = mpc.step(np.array([1.0, 1, 1, 1, 1, 1]), np.zeros(6), np.zeros(3))
+    assert out.fallback and "time limit" in out.status
+
+
+def test_unreachable_hard_terminal_set_relaxes_instead_of_failing():
+    t = dataclasses.replace(Tuning(), time_budget_s=2.0, reference_distance_max_m=math.inf)
+    mpc = MpcController(t)
+    out = mpc.step(np.zeros(6), np.array([20.0, 0, 0, 0, 0, 0]), np.zeros(3))  # 20 m in 2 s at 2 m/s: no
+    assert not out.fallback and out.status == "relaxed: terminal set unreachable"
+    assert out.u[1] < 0  # still heads north
+
+
+def test_bad_step_arguments_raise():
+    mpc = MpcController(Tuning())
+    with pytest.raises(ValueError, match="^x:"):
+        mpc.step(np.array([math.nan, 0, 0, 0, 0, 0]), np.zeros(6), np.zeros(3))
+    with pytest.raises(ValueError, match="^reference:"):
+        mpc.step(np.zeros(6), np.zeros(5), np.zeros(3))
+    with pytest.raises(ValueError, match="^u_prev:"):
+        mpc.step(np.zeros(6), np.zeros(6), np.array([0, math.inf, 0]))
+    with pytest.raises(ValueError, match="unknown controller"):
+        make_controller("mpc2", Tuning())
+
+
+CONTROLLERS = {name: make_controller(name, Tuning()) for name in ("mpc", "mpc-offset-free", "lqr", "pid")}
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    name=st.sampled_from(sorted(CONTROLLERS)),
+    pos=st.lists(st.floats(-2000, 2000), min_size=3, max_size=3),
+    vel=st.lists(st.floats(-30, 30), min_size=3, max_size=3),
+    ref=st.lists(st.lists(st.floats(-1500, 1500), min_size=6, max_size=6), min_size=1, max_size=30),
+    u_prev=st.lists(st.floats(-3, 3), min_size=3, max_size=3),
+    dc_prev=st.floats(-100, 100),
+    repeats=st.integers(1, 3),
+)
+def test_every_output_is_finite_and_inside_the_input_bounds(name, pos, vel, ref, u_prev, dc_prev, repeats):
+    t = Tuning()
+    controller = CONTROLLERS[name]
+    x = np.array(pos + vel)
+    u = np.array(u_prev[:2] + [dc_prev])
+    for _ in range(repeats):
+        out = controller.step(x, np.array(ref), u)
+        assert out.u.shape == (3,) and np.all(np.isfinite(out.u))
+        assert np.all(out.u >= t.u_min - 1e-12) and np.all(out.u <= t.u_max + 1e-12)
+        anchor = np.clip(u, t.u_min, t.u_max)
+        assert np.all(np.abs(out.u - anchor) <= t.u_rate_max_per_s * t.control_dt_s + 1e-9)
+        u = out.u

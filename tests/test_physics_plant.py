@@ -198,3 +198,21 @@ def test_vehicle_toml_documents_every_field():
     table = tomllib.loads(text)
     top = {f.name for f in dataclasses.fields(VehicleParams)}
     assert set(table) == top
+
+
+def test_dryden_as_force_is_the_drag_force_of_the_same_air_at_rest():
+    model = load_scenario("dryden-light").wind[0].model
+    from sitl_plant.wind import WindComponent
+    as_air = Plant(VEHICLE, Scenario("v", wind=(WindComponent(model, "velocity"),)), seed=4)
+    as_force = Plant(VEHICLE, Scenario("f", wind=(WindComponent(model, "force"),)), seed=4)
+    for plant in (as_air, as_force):
+        plant.place((0, 0, -5.0))
+        plant.hold_position()
+    air = as_air.advance(1.0)
+    force = as_force.advance(1.0)
+    k = VEHICLE.drag_linear_n_per_mps
+    for a, f in zip(air[::50], force[::50]):
+        np.testing.assert_allclose(np.multiply(k, a.wind_velocity_ned_mps), f.wind_force_ned_n)
+        assert f.wind_velocity_ned_mps == (0.0, 0.0, 0.0) and a.wind_force_ned_n == (0.0, 0.0, 0.0)
+    east = np.mean([a.wind_velocity_ned_mps[1] for a in air])
+    assert 1.0 < east < 3.5  # wind from the west, about 2.1 m/s mean at 10 ft

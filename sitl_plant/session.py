@@ -334,7 +334,7 @@ class PlantSession:
         timer = self._next_supervision_s
         for state in self._links.values():
             timer = min(timer, state.schedule.next_due_s())
-        if self.mode is FlightMode.OFFBOARD and self._signal_last_s is not None:
+        if self.armed and self.mode is FlightMode.OFFBOARD and self._signal_last_s is not None:
             timer = min(timer, self._signal_last_s + self._loss_timeout_s + 1e-6)
         return timer
 
@@ -466,7 +466,7 @@ class PlantSession:
             if self.armed and not self._taken_off_since_arming:
                 self._taken_off_since_arming = True
 
-        if (self.mode is FlightMode.OFFBOARD and self._signal_last_s is not None
+        if (self.armed and self.mode is FlightMode.OFFBOARD and self._signal_last_s is not None
                 and now - self._signal_last_s > self._loss_timeout_s):
             self._offboard_lost(now)
 
@@ -709,8 +709,6 @@ class PlantSession:
             result, text = self._request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, link, now), None
         elif command == mavlink.MAV_CMD_GET_HOME_POSITION:
             result, text = self._request_message(streams.HOME_POSITION, link, now), None
-        elif command == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:
-            result, text = self._request_message(mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION, link, now), None
         elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             ok = link.schedule.set_interval(_round(p[0]), p[1], now)
             result, text = (ACK_ACCEPTED if ok else ACK_FAILED), None
@@ -750,10 +748,10 @@ class PlantSession:
             return ACK_DENIED, "Mode change denied: only PX4 custom modes are supported"
         mode = mode_from_request(main_mode, sub_mode)
         name = requested_mode_name(main_mode, sub_mode)
-        if mode is None:
-            return ACK_DENIED, f"Switching to {name} is not supported by this plant"
         if main_mode in MANUAL_INPUT_MAIN_MODES:
             return ACK_TEMPORARILY_REJECTED, f"Switching to {name} is currently not possible: no RC"
+        if mode is None:
+            return ACK_DENIED, f"Switching to {name} is not supported by this plant"
         return self._request_mode(mode, now)
 
     def _request_mode(self, mode: FlightMode, now: float) -> tuple[int, str | None]:
@@ -782,9 +780,6 @@ class PlantSession:
     def _request_message(self, msg_id: int, link: _Link, now: float) -> int:
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self._send(link, self._autopilot_version())
-        elif msg_id == mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION:
-            self._send(link, mavlink.MAVLink_protocol_version_message(
-                200, 100, 200, [0] * 8, [0] * 8))
         elif msg_id in telemetry.BUILDERS:
             self._send(link, telemetry.BUILDERS[msg_id](self.snapshot()))
         else:

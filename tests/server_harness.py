@@ -218,3 +218,101 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float
 
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
+
+
+class SessionDriver:
+    """Drives a PlantSession by hand on scripted sim time; decodes what it sends (no sockets)."""
+
+    CLIENT = ("127.0.0.1", 40000)
+
+    def __init__(self, session, *, system_id: int = 255,
+                 component_id: int = mavlink.MAV_COMP_ID_MISSIONPLANNER) -> None:
+        self.session = session
+        self.now = session.now
+        self.codec = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.parser = mavlink.MAVLink(None)
+        self.sent: list[tuple[float, str, object]] = []  # (sim time, link, message)
+
+    def _collect(self) -> None:
+        for link, _addr, data in self.session.datagrams_to_send(self.now):
+            for msg in self.parser.parse_buffer(data) or []:
+                self.sent.append((self.now, link, msg))
+
+    def run_until(self, t_s: float) -> None:
+        """Fire every timer up to sim time ``t_s``."""
+        while True:
+            timer = self.session.get_timer()
+            if timer > t_s:
+                break
+            self.now = max(self.now, timer)
+            self.session.handle_timer(self.now)
+            self._collect()
+        self.now = max(self.now, t_s)
+
+    def deliver(self, message, link: str = "offboard", *, at: float | None = None) -> None:
+        """Run timers up to ``at`` (default now), then hand ``message`` (or raw bytes) in."""
+        if at is not None:
+            self.run_until(at)
+        data = message if isinstance(message, (bytes, bytearray)) else message.pack(self.codec)
+        if not isinstance(message, (bytes, bytearray)):
+            self.codec.seq = (self.codec.seq + 1) % 256
+        self.session.receive_datagram(bytes(data), link, self.CLIENT, self.now)
+        self._collect()
+
+    def messages(self, type_name: str, *, link: str | None = None, since: float = -1.0) -> list:
+        return [m for t, lk, m in self.sent
+                if m.get_type() == type_name and t >= since and (link is None or lk == link)]
+
+    def clear(self) -> None:
+        self.sent.clear()
+
+    # message shorthands -------------------------------------------------------------------------
+
+    def gcs_heartbeat(self, link: str = "gcs") -> None:
+        self.deliver(mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3),
+            link)
+
+    def command(self, command: int, *params: float, link: str = "offboard",
+                target_system: int = 1, target_component: int = 1) -> list:
+        """Send COMMAND_LONG; return the COMMAND_ACK results for it, in order."""
+        p = list(params) + [0.0] * (7 - len(params))
+        mark = len(self.sent)
+        self.deliver(mavlink.MAVLink_command_long_message(
+            target_system, target_component, command, 0, *p), link)
+        return [m.result for _, _, m in self.sent[mark:]
+                if m.get_type() == "COMMAND_ACK" and m.command == command]
+
+    def arm(self, force: bool = False) -> list:
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196 if force else 0)
+
+    def disarm(self, force: bool = False) -> list:
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0)
+
+    def set_mode(self, main: int, sub: int = 0) -> list:
+        return self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, main, sub)
+
+    def setpoint(self, q=LEVEL, thrust: float = 0.5, *, type_mask: int = 7,
+                 target_system: int = 1, link: str = "offboard") -> None:
+        self.deliver(mavlink.MAVLink_set_attitude_target_message(
+            0, target_system, 1, type_mask, list(q), 0.0, 0.0, 0.0, thrust), link)
+
+    def stream_setpoints(self, until: float, rate_hz: float, thrust: float = 0.5, q=LEVEL,
+                         type_mask: int = 7) -> None:
+        """Setpoints every 1/rate_hz from now until ``until`` (sim s), timers in between."""
+        period = 1.0 / rate_hz
+        t = self.now
+        while t <= until + 1e-9:
+            self.run_until(t)
+            self.setpoint(q, thrust, type_mask=type_mask)
+            t += period
+        self.run_until(until)
+
+
+def make_session(*params: str, scenario: str = "calm", instance: int = 0, seed: int = 0):
+    """A PlantSession as the server builds it (real plant), with ``NAME=VALUE`` overrides."""
+    from sitl_plant.params import parse_param_assignment
+    from sitl_plant.server import ServerOptions, build_session
+    options = ServerOptions(instance=instance, scenario=scenario, seed=seed,
+                            params=tuple(parse_param_assignment(p) for p in params))
+    return build_session(options)

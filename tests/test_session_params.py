@@ -1,0 +1,124 @@
+"""Parameter protocol of the PX4 session: names, indices, types, INT32 bytewise, wind params."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from server_harness import SessionDriver, make_session
+from sitl_plant.params import ParamError, ParamSpec, ParamStore, decode_wire_value, encode_wire_value
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+
+
+def _int_as_float(value: int) -> float:
+    return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
+def _read(d: SessionDriver, name: str = "", index: int = -1, target_system: int = 1) -> list:
+    mark = len(d.sent)
+    d.deliver(mavlink.MAVLink_param_request_read_message(
+        target_system, 1, name.encode(), index))
+    return [m for _, _, m in d.sent[mark:] if m.get_type() == "PARAM_VALUE"]
+
+
+def _set(d: SessionDriver, name: str, wire_value: float, param_type: int) -> list:
+    mark = len(d.sent)
+    d.deliver(mavlink.MAVLink_param_set_message(1, 1, name.encode(), wire_value, param_type))
+    return [(lk, m) for _, lk, m in d.sent[mark:] if m.get_type() == "PARAM_VALUE"]
+
+
+def test_read_by_name_gives_px4_values_and_types():
+    d = SessionDriver(make_session())
+    (hover,) = _read(d, "MPC_THR_HOVER")
+    assert hover.param_type == REAL32
+    assert hover.param_value == pytest.approx(1.0 * 9.80665 / 20.0, abs=1e-6)
+    (loss,) = _read(d, "COM_OF_LOSS_T")
+    assert loss.param_value == pytest.approx(1.0)
+    (action,) = _read(d, "COM_OBL_RC_ACT")
+    assert action.param_type == INT32 and action.param_value == _int_as_float(0)
+    (sysid,) = _read(d, "MAV_SYS_ID")
+    assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1  # bytewise, not 1.0
+
+
+def test_unknown_name_gets_no_reply_and_index_reads_work():
+    d = SessionDriver(make_session())
+    assert _read(d, "NO_SUCH_PARAM") == []
+    (first,) = _read(d, index=0)
+    (again,) = _read(d, first.param_id)
+    assert first.param_index == again.param_index == 0 and first.param_id == again.param_id
+    assert _read(d, index=first.param_count) == []
+    assert _read(d, "MPC_THR_HOVER", target_system=7) == []  # another vehicle's
+
+
+def test_request_list_sends_every_parameter_once_in_index_order():
+    d = SessionDriver(make_session())
+    d.deliver(mavlink.MAVLink_param_request_list_message(1, 1))
+    values = d.messages("PARAM_VALUE")
+    count = values[0].param_count
+    assert [v.param_index for v in values] == list(range(count))
+    names = [v.param_id for v in values]
+    assert names == sorted(names) and len(set(names)) == count
+    assert {"MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_IN_MODE", "MAV_SYS_ID",
+            "SIH_MASS", "SIM_WIND_SPD", "SIM_WIND_DIR", "SIM_WIND_TURB", "SIM_WIND_SCEN"} <= set(names)
+
+
+def test_int32_set_is_bytewise_and_announced_on_every_link():
+    d = SessionDriver(make_session())
+    replies = _set(d, "COM_OBL_RC_ACT", _int_as_float(4), INT32)
+    assert {lk for lk, _ in replies} == {"offboard", "gcs"}
+    assert all(m.param_value == _int_as_float(4) for _, m in replies)
+    assert d.session.params.get("COM_OBL_RC_ACT") == 4
+
+
+def test_out_of_range_and_read_only_sets_are_refused_with_the_old_value():
+    d = SessionDriver(make_session())
+    d.gcs_heartbeat()
+    replies = _set(d, "COM_OBL_RC_ACT", _int_as_float(9), INT32)
+    assert [m.param_value for _, m in replies] == [_int_as_float(0)]
+    replies = _set(d, "SIH_MASS", 3.0, REAL32)
+    assert [m.param_value for _, m in replies] == [pytest.approx(1.0)]
+    replies = _set(d, "COM_OF_LOSS_T", math.nan, REAL32)
+    assert [m.param_value for _, m in replies] == [pytest.approx(1.0)]
+    texts = [m.text for m in d.messages("STATUSTEXT", link="gcs")]
+    assert sum("Parameter rejected" in t for t in texts) == 3
+
+
+def test_sim_wind_spd_changes_the_wind_at_once():
+    d = SessionDriver(make_session())
+    d.run_until(0.5)
+    _set(d, "SIM_WIND_DIR", 90.0, REAL32)  # from the east
+    _set(d, "SIM_WIND_SPD", 4.0, REAL32)
+    d.run_until(0.52)
+    _, air = d.session.plant.wind_now
+    assert air[1] == pytest.approx(-4.0, abs=1e-9) and abs(air[0]) < 1e-9  # air moves west
+    _set(d, "SIM_WIND_ACTS", _int_as_float(1), INT32)  # now a force of 4 N
+    d.run_until(0.54)
+    force, air = d.session.plant.wind_now
+    assert force[1] == pytest.approx(-4.0, abs=1e-9) and abs(air[1]) < 1e-9
+
+
+def test_scenario_parameter_loads_a_bundled_scenario():
+    d = SessionDriver(make_session())
+    names = d.session._scenario_names
+    index = names.index("breeze")
+    _set(d, "SIM_WIND_SCEN", _int_as_float(index), INT32)
+    d.run_until(0.1)
+    _, air = d.session.plant.wind_now
+    assert math.hypot(air[0], air[1]) == pytest.approx(3.0, rel=1e-6)
+
+
+def test_param_store_rules():
+    store = ParamStore([ParamSpec("B_INT", INT32, 2, "an int", 0, 5),
+                        ParamSpec("A_REAL", REAL32, 0.5, "a real", 0.0, 1.0)])
+    assert store.names == ["A_REAL", "B_INT"] and store.index_of("B_INT") == 1
+    with pytest.raises(ParamError, match="B_INT"):
+        store.set("B_INT", 2.5)
+    with pytest.raises(ParamError, match="above the maximum"):
+        store.set("A_REAL", 1.5)
+    for value in (0, 1, -1, 123456, -(2**31), 2**31 - 1):
+        assert decode_wire_value(INT32, encode_wire_value(INT32, value)) == value

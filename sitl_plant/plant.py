@@ -27,6 +27,9 @@ from sitl_plant.vehicle import VehicleParams
 from sitl_plant.wind import WindProcess
 
 _TAKEOFF_BRAKE_MPS2 = 1.0
+POSITION_CONTROL_RATE_HZ = 100.0
+"""The plant's position controller runs at about this rate (PX4's runs on each local position
+estimate, ~100 Hz); the inner loop runs every physics step."""
 
 MODES = ("off", "attitude", "position", "land", "takeoff")
 """Plant control modes: rotors off; external attitude setpoint (offboard); hold/goto a position;
@@ -122,6 +125,8 @@ class Plant:
         self._vel_ff: Vec3 = (0.0, 0.0, 0.0)
         self._yaw_sp = 0.0
         self._takeoff_target_d = self.ground_d_m
+        self._pos_every = max(1, round(physics_rate_hz / POSITION_CONTROL_RATE_HZ))
+        self._pos_phase = 0
         self._wind_force: Vec3 = (0.0, 0.0, 0.0)
         self._wind_air: Vec3 = (0.0, 0.0, 0.0)
         self.set_scenario(scenario, time_origin_s=0.0)
@@ -251,6 +256,7 @@ class Plant:
         self._thrust_sp = 0.0
 
     def _enter(self, mode: str) -> None:
+        self._pos_phase = 0  # a new command takes effect on the next step
         if mode != self._mode:
             if mode in ("off", "attitude") or self._mode in ("off", "attitude"):
                 self._pos.reset()
@@ -344,15 +350,17 @@ class Plant:
 
         mode = self._mode
         q = (x[6], x[7], x[8], x[9])
-        if mode == "takeoff":
-            self._advance_takeoff_reference(dt)
         if mode in ("position", "land", "takeoff"):
             if mode == "land" and self._landed:
                 self._q_sp, self._thrust_sp = quat_from_yaw(self._yaw_sp), 0.0
-            else:
+            elif self._pos_phase == 0:
+                pos_dt = self._pos_every * dt
+                if mode == "takeoff":
+                    self._advance_takeoff_reference(pos_dt)
                 self._q_sp, self._thrust_sp = self._pos.update(
                     (x[0], x[1], x[2]), (x[3], x[4], x[5]), self._acc, self._pos_sp,
-                    self._vel_ff, self._yaw_sp, dt, integrate=not self._landed)
+                    self._vel_ff, self._yaw_sp, pos_dt, integrate=not self._landed)
+            self._pos_phase = (self._pos_phase + 1) % self._pos_every
         if mode == "off" or (mode == "land" and self._landed):
             self._att.reset()
             cmd = (0.0, 0.0, 0.0, 0.0)

@@ -19,6 +19,7 @@ import asyncio
 import json
 import math
 import os
+import struct
 import sys
 import tempfile
 import time
@@ -232,22 +233,123 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
 # Flying
 
 
+PLANT_SCENARIOS = ("breeze", "calm", "dryden-light", "dryden-moderate", "paper-constant",
+                   "paper-gaussian", "paper-gust")
+"""The plant's bundled scenarios in sorted order: SIM_WIND_SCEN indexes them (the plant docs).
+The plant confirms the name it applied in a STATUSTEXT, which :class:`WindAtStep` checks."""
+
+
+class GroundStation(asyncio.DatagramProtocol):
+    """A minimal MAVLink ground station on the plant's GCS link: heartbeats, PARAM_SET, and the
+    STATUSTEXTs the plant sends back (pymavlink's generated codec; no ``mavutil``)."""
+
+    def __init__(self) -> None:
+        from pymavlink.dialects.v20 import common as mavlink
+        self._mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        self._mavlink = mavlink
+        self.transport: asyncio.DatagramTransport | None = None
+        self.peer: tuple[str, int] | None = None
+        self.statustexts: list[str] = []
+
+    @classmethod
+    async def open(cls, listen_port: int, plant_port: int) -> "GroundStation":
+        loop = asyncio.get_running_loop()
+        _, gcs = await loop.create_datagram_endpoint(cls, local_addr=("127.0.0.1", listen_port))
+        gcs.peer = ("127.0.0.1", plant_port)
+        gcs.heartbeat()
+        return gcs
+
+    def connection_made(self, transport) -> None:  # type: ignore[override]
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[override]
+        try:
+            messages = self._mav.parse_buffer(data) or []
+        except Exception:  # a datagram we cannot parse is not our business here
+            return
+        for msg in messages:
+            if msg.get_type() == "STATUSTEXT":
+                self.statustexts.append(msg.text)
+
+    def _send(self, msg) -> None:
+        if self.transport is not None and self.peer is not None:
+            self.transport.sendto(msg.pack(self._mav), self.peer)
+
+    def heartbeat(self) -> None:
+        m = self._mavlink
+        self._send(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0,
+                                               m.MAV_STATE_ACTIVE, 3))
+
+    def set_int_param(self, name: str, value: int, target_system: int = 1) -> None:
+        """PARAM_SET of an INT32 parameter, encoded byte-wise as PX4 expects."""
+        m = self._mavlink
+        wire = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        self._send(m.MAVLink_param_set_message(target_system, 1, name.encode(), wire,
+                                               m.MAV_PARAM_TYPE_INT32))
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+
+
+class WindAtStep:
+    """A FlightUI that applies the case's wind when the mission reaches ``waypoint_index`` —
+    the paper's t = 0 — so scenario times (the gust's 2.5–3.0 s) count from the step."""
+
+    def __init__(self, gcs: GroundStation, scenario: str, waypoint_index: int = 1) -> None:
+        self.gcs = gcs
+        self.scenario = scenario
+        self.waypoint_index = waypoint_index
+        self.applied_at_s: float | None = None
+
+    def update(self, status) -> None:
+        if (self.applied_at_s is None and status.phase == "mission"
+                and status.waypoint_index >= self.waypoint_index):
+            self.gcs.set_int_param("SIM_WIND_SCEN", PLANT_SCENARIOS.index(self.scenario))
+            self.applied_at_s = status.t_s
+
+    def event(self, text: str) -> None:
+        pass
+
+    def confirmed(self) -> bool:
+        return any(t.endswith(f"scenario: {self.scenario}") for t in self.gcs.statustexts)
+
+
 async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
-    """Fly one flight over the full link; returns the companion's FlightSummary as a dict."""
+    """Fly one flight over the full link; returns the companion's FlightSummary as a dict.
+
+    Paper cases start the plant calm and apply their wind at the step (see :class:`WindAtStep`);
+    the other cases fly in their wind from the plant's start.
+    """
     from companion import flight as flight_mod
     from companion.plant_process import PlantProcess
     from companion.tuning import load_tuning
 
     case = CASES[spec.case]
     tuning = load_tuning(case.profile)
-    async with PlantProcess(scenario=case.scenario, speed_factor=spec.speed_factor,
-                            seed=spec.seed, log_path=truth_log,
+    at_step = case.paper
+    async with PlantProcess(scenario="calm" if at_step else case.scenario,
+                            speed_factor=spec.speed_factor, seed=spec.seed, log_path=truth_log,
                             extra_args=["--log-rate-hz", f"{TRUTH_LOG_RATE_HZ:g}"]) as plant:
-        options = flight_mod.FlightOptions(
-            connect_url=plant.connect_url, mission=_mission(case.mission),
-            controller=spec.controller, tuning=tuning, log_path=flight_log, clock="vehicle")
-        summary = await flight_mod.fly(options)
-    return _summary_dict(summary)
+        gcs = await GroundStation.open(plant.gcs_port, plant.plant_gcs_port)
+        ui = WindAtStep(gcs, case.scenario) if at_step else None
+        try:
+            options = flight_mod.FlightOptions(
+                connect_url=plant.connect_url, mission=_mission(case.mission),
+                controller=spec.controller, tuning=tuning, log_path=flight_log,
+                clock="vehicle", comments=(("scenario", case.scenario), ("seed", str(spec.seed)),
+                                           ("case", case.name)))
+            summary = await flight_mod.fly(options, ui=ui)
+            await asyncio.sleep(0.05)
+        finally:
+            gcs.close()
+    result = _summary_dict(summary)
+    if ui is not None:
+        result["wind_applied_at_s"] = ui.applied_at_s
+        if not ui.confirmed():
+            raise RuntimeError(f"the plant did not confirm wind scenario {case.scenario} "
+                               f"(STATUSTEXT seen: {gcs.statustexts[-3:]})")
+    return result
 
 
 def _summary_dict(summary: object) -> dict:
@@ -258,43 +360,56 @@ def _summary_dict(summary: object) -> dict:
     return json.loads(json.dumps(d, default=str))
 
 
-def run_flight(spec: FlightSpec, log_dir: str | Path) -> FlightResult:
-    """Fly one flight and measure it (in this process). Never raises: errors become outcomes."""
+def _fly_and_measure(spec: FlightSpec, flight_log: Path, truth_log: Path
+                     ) -> tuple[str, dict, dict[str, float]]:
+    summary = asyncio.run(_fly(spec, flight_log, truth_log))
+    outcome = str(summary.get("outcome", "?"))
+    return outcome, summary, measure(flight_log, truth_log)
+
+
+def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> FlightResult:
+    """Fly one flight and measure it (in this process). Never raises: errors become outcomes.
+
+    A flight that does not end ``landed`` is flown again, up to ``retries`` times, with the
+    same seed; the outcomes of the failed attempts stay in ``summary["retried"]`` and the
+    report lists them. (An unattended benchmark on a shared machine must survive one bad
+    moment; it must not hide a controller that cannot fly — a second failure is reported.)
+    """
     log_dir = Path(log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     flight_log = log_dir / f"{spec.run_id}.flight.csv"
     truth_log = log_dir / f"{spec.run_id}.truth.csv"
     t0 = time.monotonic()
-    try:
-        summary = asyncio.run(_fly(spec, flight_log, truth_log))
-    except Exception as exc:  # the evaluation goes on; the report shows the failure
-        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
-        return FlightResult(spec, f"error: {tb}", time.monotonic() - t0,
-                            flight_log=str(flight_log), truth_log=str(truth_log))
-    outcome = str(summary.get("outcome", "?"))
-    try:
-        figures = measure(flight_log, truth_log, tilt_limit_deg=30.0)
-    except Exception as exc:
-        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
-        return FlightResult(spec, f"{outcome}; error measuring: {tb}", time.monotonic() - t0,
-                            flight_log=str(flight_log), truth_log=str(truth_log), summary=summary)
+    failures: list[str] = []
+    for attempt in range(retries + 1):
+        try:
+            outcome, summary, figures = _fly_and_measure(spec, flight_log, truth_log)
+        except Exception as exc:  # the evaluation goes on; the report shows the failure
+            outcome = "error: " + traceback.format_exception_only(type(exc), exc)[-1].strip()
+            summary, figures = {}, {}
+        if outcome == "landed" or attempt == retries:
+            break
+        failures.append(outcome)
+    summary["retried"] = failures
     return FlightResult(spec, outcome, time.monotonic() - t0, figures, str(flight_log),
                         str(truth_log), summary)
 
 
 def run_flights(specs: Sequence[FlightSpec], log_dir: str | Path, *, jobs: int,
-                progress=None) -> list[FlightResult]:
-    """Fly ``specs`` with up to ``jobs`` in parallel (one worker process each); keeps order."""
+                retries: int = 1, progress=None) -> list[FlightResult]:
+    """Fly ``specs`` with up to ``jobs`` in parallel (one worker process each, the longest
+    flights first); returns the results in the order of ``specs``."""
     results: dict[int, FlightResult] = {}
+    order = sorted(range(len(specs)), key=lambda i: -_expected_wall_s(specs[i]))
     if jobs <= 1:
-        for i, spec in enumerate(specs):
-            results[i] = run_flight(spec, log_dir)
+        for i in order:
+            results[i] = run_flight(specs[i], log_dir, retries=retries)
             if progress:
                 progress(len(results), len(specs), results[i])
     else:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(run_flight, spec, str(log_dir)): i
-                       for i, spec in enumerate(specs)}
+            futures = {pool.submit(run_flight, specs[i], str(log_dir), retries=retries): i
+                       for i in order}
             for fut in as_completed(futures):
                 i = futures[fut]
                 try:
@@ -326,8 +441,13 @@ def plan_flights(cases: Sequence[str], controllers: Sequence[str], seeds: Sequen
                     specs.append(FlightSpec(case, ctl, seeds[0], 1.0, "speed-1"))
             else:
                 raise ValueError(f"unknown check {check!r}")
-    # Longest flights first keeps the parallel workers busy until the end.
     return specs
+
+
+def _expected_wall_s(spec: FlightSpec) -> float:
+    """Rough wall time of a flight (for scheduling the longest first)."""
+    sim_s = {"step": 21.0, "hover": 42.0, "waypoints": 41.0}[CASES[spec.case].kind]
+    return sim_s / spec.speed_factor
 
 
 def _split_list(values: Sequence[str] | None, allowed: Sequence[str], what: str) -> list[str]:
@@ -373,6 +493,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                              "again at speed factor 1), or none (default repeat,speed-1)")
     parser.add_argument("--out", type=Path, default=Path("docs"), metavar="DIR",
                         help="where results.md, results.json and figures/ go (default docs)")
+    parser.add_argument("--retries", type=int, default=1, metavar="R",
+                        help="fly a flight that did not land again, up to R times (default 1; "
+                             "the report lists every retry)")
     parser.add_argument("--logs", type=Path, default=None, metavar="DIR",
                         help="keep every flight's logs here (default: a temporary folder)")
     args = parser.parse_args(argv)
@@ -387,7 +510,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"--checks: unknown check {c!r} (repeat, speed-1 or none)")
     seeds = list(range(args.seed, args.seed + args.seeds))
     specs = plan_flights(cases, controllers, seeds, args.speed_factor, checks)
-    command = "companion evaluate " + " ".join(argv if argv is not None else sys.argv[1:])
+    words = list(argv if argv is not None else sys.argv[1:])
+    # Record the command without this machine's paths.
+    command = " ".join(["companion evaluate"] + [
+        "DIR" if os.path.isabs(w) else w for w in words])
 
     def progress(done: int, total: int, r: FlightResult) -> None:
         rms = r.metrics.get("hold_rms_3d_m", float("nan"))
@@ -399,7 +525,8 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{args.speed_factor:g}", flush=True)
     with tempfile.TemporaryDirectory(prefix="companion-evaluate-") as tmp:
         log_dir = args.logs if args.logs is not None else Path(tmp)
-        results = run_flights(specs, log_dir, jobs=args.jobs, progress=progress)
+        results = run_flights(specs, log_dir, jobs=args.jobs, retries=args.retries,
+                              progress=progress)
         wall_s = time.monotonic() - t0
         from companion.report import EvaluationRun, write_outputs
         run = EvaluationRun(command=command, speed_factor=args.speed_factor, jobs=args.jobs,

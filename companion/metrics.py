@@ -601,16 +601,11 @@ def loop_metrics(t_s: np.ndarray, phase: np.ndarray, solve_ms: np.ndarray,
                  fallback: np.ndarray) -> LoopMetrics:
     """Loop rate, solve time, state age, missed deadlines and fallbacks of the controlled rows.
 
-    ``missed_deadline`` may be a per-step flag or a running count: a non-decreasing column with
-    a value above 1 is read as a count (its increase), anything else as flags (their sum).
+    ``missed_deadline`` and ``fallback`` are per-step 0/1 flags (the flight log's columns).
     """
     ph = np.asarray(phase).astype(str)
     sel = np.isin(ph, list(CONTROLLED_PHASES))
-    missed = np.nan_to_num(np.asarray(missed_deadline, float)[sel])
-    if missed.size and np.all(np.diff(missed) >= 0) and missed.max() > 1:
-        n_missed = int(missed[-1] - missed[0] + (missed[0] if missed[0] <= 1 else 0))
-    else:
-        n_missed = int(np.sum(missed != 0))
+    n_missed = int(np.sum(np.nan_to_num(np.asarray(missed_deadline, float)[sel]) != 0))
     return LoopMetrics(
         rate_hz=loop_rate_hz(np.asarray(t_s, float)[sel]),
         solve_ms=percentile_stats(np.asarray(solve_ms, float)[sel]),

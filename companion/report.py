@@ -288,6 +288,13 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
         lines += ["**Flights that did not end landed:**", ""]
         lines += [f"- `{r.spec.run_id}`: {r.outcome}" for r in failed]
         lines.append("")
+    retried = [r for r in run.results if r.summary.get("retried")]
+    if retried:
+        lines += ["**Flights flown again after a failed attempt** (same seed; the table uses the "
+                  "last attempt):", ""]
+        lines += [f"- `{r.spec.run_id}`: first {'; then '.join(r.summary['retried'])}; "
+                  f"finally {r.outcome}" for r in retried]
+        lines.append("")
 
     # Paper cases.
     paper_cases = [c for c in run.cases if CASES[c].paper and "mpc" in agg.get(c, {})]

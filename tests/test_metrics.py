@@ -233,9 +233,9 @@ def test_loop_metrics_reads_flags_and_counts():
     assert lm.rate_hz == pytest.approx(20.0)
     assert lm.missed_deadlines == 3
     assert (lm.solve_ms.p50, lm.solve_ms.max) == (2.0, 9.0)
-    counts = np.cumsum(flags)
-    assert m.loop_metrics(t, phase, solve, solve, counts, flags).missed_deadlines == 3
-    assert m.loop_metrics(t, phase, solve, solve, counts, flags).fallbacks == 3
+    assert m.loop_metrics(t, phase, solve, solve, flags, flags).fallbacks == 3
+    flags[5] = 1  # a preflight row: not a controlled step
+    assert m.loop_metrics(t, phase, solve, solve, flags, flags).missed_deadlines == 3
 
 
 def test_a_ramped_reference_is_not_a_step():

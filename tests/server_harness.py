@@ -7,6 +7,7 @@ socket (the generated codec, not mavutil) with sim-time aware waits.
 
 from __future__ import annotations
 
+import collections
 import math
 import os
 import re
@@ -128,7 +129,7 @@ class MavClient:
         self.parser.robust_parsing = True
         self.mav_type = mav_type
         self.last_time_boot_s = 0.0
-        self.received: list = []
+        self._pending: collections.deque = collections.deque(maxlen=20000)
 
     @property
     def port(self) -> int:
@@ -160,42 +161,44 @@ class MavClient:
             time_boot_ms, target_system, 1, type_mask, list(q), 0.0, 0.0, 0.0, thrust))
 
     def poll(self, timeout_s: float = 0.0) -> list:
-        """Messages that arrived within ``timeout_s`` (wall); updates the vehicle's clock."""
+        """Receive for ``timeout_s`` (wall); returns the new messages and queues them for
+        :meth:`wait_for`. Updates the vehicle clock seen in telemetry."""
         out = []
         deadline = time.monotonic() + timeout_s
         while True:
             wait = max(0.0, deadline - time.monotonic())
             ready, _, _ = select.select([self.sock], [], [], wait)
-            if not ready:
-                return out
-            while True:
-                try:
-                    data, addr = self.sock.recvfrom(65536)
-                except BlockingIOError:
-                    break
-                if self.remote is None:
-                    self.remote = addr
-                for msg in self.parser.parse_buffer(data) or []:
-                    if isinstance(msg, mavlink.MAVLink_bad_data):
-                        continue
-                    t = getattr(msg, "time_boot_ms", None)
-                    if t is not None:
-                        self.last_time_boot_s = max(self.last_time_boot_s, t / 1000.0)
-                    out.append(msg)
-            self.received.extend(out)
-            if out and timeout_s == 0.0:
-                return out
+            if ready:
+                while True:
+                    try:
+                        data, addr = self.sock.recvfrom(65536)
+                    except BlockingIOError:
+                        break
+                    if self.remote is None:
+                        self.remote = addr
+                    for msg in self.parser.parse_buffer(data) or []:
+                        if isinstance(msg, mavlink.MAVLink_bad_data):
+                            continue
+                        t = getattr(msg, "time_boot_ms", None)
+                        if t is not None:
+                            self.last_time_boot_s = max(self.last_time_boot_s, t / 1000.0)
+                        out.append(msg)
             if time.monotonic() >= deadline:
+                self._pending.extend(out)
                 return out
 
     def wait_for(self, predicate, timeout_s: float = 5.0):
-        """First received message with ``predicate(msg)`` true, within ``timeout_s`` wall; or None."""
+        """The next message (after the one the previous wait returned) with ``predicate(msg)``
+        true, within ``timeout_s`` wall; None on timeout. Skipped messages are dropped."""
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for msg in self.poll(min(0.05, max(0.0, deadline - time.monotonic()))):
+        while True:
+            while self._pending:
+                msg = self._pending.popleft()
                 if predicate(msg):
                     return msg
-        return None
+            if time.monotonic() >= deadline:
+                return None
+            self.poll(min(0.02, max(0.0, deadline - time.monotonic())))
 
     def wait_type(self, type_name: str, timeout_s: float = 5.0, where=lambda m: True):
         return self.wait_for(lambda m: m.get_type() == type_name and where(m), timeout_s)

@@ -4,18 +4,21 @@ Runs the pure plant (no sockets) hovering at 5 m for a few simulated seconds per
 without Dryden wind, in offboard attitude mode (what the companion flies) and in the plant's own
 position hold. Prints the median of the repeats and, with ``--json FILE``, writes them.
 The real-time factor is simulated seconds per wall-clock second (target ≥ 20 at 500 Hz).
+Also prints the inner loop's attitude step responses (rise time, overshoot).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import statistics
 import sys
 import time
 
 from sitl_plant.plant import Plant
+from sitl_plant.rotation import quat_from_euler
 from sitl_plant.scenario import load_scenario
 from sitl_plant.vehicle import load_vehicle
 
@@ -39,6 +42,26 @@ def run_case(mode: str, scenario_name: str, seconds: float, rate_hz: float, seed
     start = time.perf_counter()
     plant.advance(seconds)
     return time.perf_counter() - start
+
+
+def attitude_step(axis: int, step_deg: float, rate_hz: float) -> dict:
+    """Rise time to 90 % and overshoot of an attitude step from level hover (axis 0 roll, 1 pitch,
+    2 yaw), read from the plant's ground truth."""
+    vehicle = load_vehicle()
+    plant = Plant(vehicle, load_scenario("calm"), physics_rate_hz=rate_hz)
+    plant.place((0.0, 0.0, -50.0))
+    plant.command_attitude((1.0, 0.0, 0.0, 0.0), vehicle.hover_thrust_norm)
+    plant.advance(0.5)
+    euler = [0.0, 0.0, 0.0]
+    euler[axis] = math.radians(step_deg)
+    plant.command_attitude(quat_from_euler(*euler), vehicle.hover_thrust_norm)
+    t0 = plant.time_s
+    truth = plant.advance(t0 + 3.0)
+    angle = [math.degrees(t.euler_rad[axis]) for t in truth]
+    t90 = next(t.t_s - t0 for t, a in zip(truth, angle) if a >= 0.9 * step_deg)
+    return {"axis": ("roll", "pitch", "yaw")[axis], "step_deg": step_deg, "rise_90_s": t90,
+            "overshoot_pct": 100.0 * (max(angle) - step_deg) / step_deg,
+            "final_deg_at_3s": angle[-1]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,11 +90,17 @@ def main(argv: list[str] | None = None) -> int:
         results.append(row)
         print(f"{mode:<10} {scenario:<16} {row['steps_per_s']:>10.0f} "
               f"{row['real_time_factor']:>11.1f}x")
+    steps_response = [attitude_step(0, 10.0, args.rate_hz), attitude_step(1, 10.0, args.rate_hz),
+                      attitude_step(2, 45.0, args.rate_hz)]
+    print("inner loop step responses (from hover):")
+    for r in steps_response:
+        print(f"  {r['axis']:<5} {r['step_deg']:>4.0f} deg: 90 % in {r['rise_90_s']:.3f} s, "
+              f"overshoot {r['overshoot_pct']:.1f} %, {r['final_deg_at_3s']:.2f} deg at 3 s")
     if args.json:
         doc = {"command": "sitl-plant bench " + " ".join(argv if argv is not None else
                                                           sys.argv[1:]),
                "python": platform.python_version(), "machine": platform.machine(),
-               "results": results}
+               "results": results, "step_responses": steps_response}
         with open(args.json, "w") as f:
             json.dump(doc, f, indent=2)
         print(f"wrote {args.json}")

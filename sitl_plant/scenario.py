@@ -12,6 +12,7 @@ docs/wind-scenarios.md for what each one means.
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -100,12 +101,14 @@ def _component_from_table(table: Mapping[str, Any], where: str) -> WindComponent
             raise ConfigError(f"{where}.{key}: unknown field for model {model!r} (known: {known})")
     if acts_as is None:
         raise ConfigError(f"{where}: give the vector as one of {', '.join(sorted(vector_keys))}")
+    missing = [f.name for f in dataclasses.fields(cls)
+               if f.default is dataclasses.MISSING and f.name not in kwargs and f.name != "value_ned"]
+    if missing:
+        raise ConfigError(f"{where}: missing field(s) {', '.join(missing)} for model {model!r}")
     try:
         return WindComponent(cls(**kwargs), acts_as)
     except ConfigError as exc:
         raise ConfigError(f"{where}.{exc}") from None
-    except TypeError as exc:  # a required field is missing
-        raise ConfigError(f"{where}: {exc}") from None
 
 
 def scenario_from_dict(table: Mapping[str, Any], default_name: str = "custom") -> Scenario:

@@ -156,6 +156,8 @@ def test_scenario_files_and_their_errors(tmp_path):
         {"wind": [{"model": "dryden", "wind_speed_20ft_mps": 1, "acts_as": "push"}]})
     assert "colour: unknown field" in error({"colour": "blue"})
     assert "give the vector" in error({"wind": [{"model": "constant"}]})
+    assert "missing field(s) start_s, end_s" in error(
+        {"wind": [{"model": "square-gust", "force_ned_n": [1, 0, 0]}]})
     with pytest.raises(ConfigError, match="neither a bundled scenario"):
         load_scenario("hurricane")
     path.write_text("[[wind]\n")

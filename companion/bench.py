@@ -64,6 +64,68 @@ def closed_loop_times(tuning: Tuning, name: str, steps: int, seed: int = 0) -> d
     }
 
 
+PAPER_GOAL = np.array([1.0, 1.0, -1.0, 0.0, 0.0, 0.0])  # 1 m north, east and up (NED)
+PAPER_WINDS = ("calm", "constant", "gust", "gaussian")
+
+
+def paper_wind_force_n(case: str, t_s: float, rng: np.random.Generator) -> np.ndarray:
+    """The paper's winds as forces on every axis: 0.1 N constant, 0.5 N gust 2.5-3.0 s, N(0, 0.1 N)."""
+    if case == "constant":
+        return np.full(3, 0.1)
+    if case == "gust":
+        return np.full(3, 0.5 if 2.5 <= t_s < 3.0 else 0.0)
+    if case == "gaussian":
+        return rng.normal(0.0, WIND_SIGMA_N, 3)
+    return np.zeros(3)
+
+
+def paper_manoeuvre(tuning: Tuning, name: str, wind: str, seconds: float = 5.0, seed: int = 0) -> dict:
+    """Hover at the origin -> (1, 1, 1) m on the linear plant: rise time, overshoot, final error."""
+    controller = make_controller(name, tuning)
+    plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
+    rng = np.random.default_rng(seed)
+    x, u = np.zeros(6), np.zeros(3)
+    xs, us, not_optimal = [x], [], 0
+    for k in range(int(round(seconds / tuning.control_dt_s))):
+        out = controller.step(x, PAPER_GOAL, u)
+        not_optimal += out.status not in ("optimal", "lqr", "pid")
+        u = out.u
+        us.append(u)
+        x = model_step(plant, x, u, paper_wind_force_n(wind, k * tuning.control_dt_s, rng) / tuning.mass_kg)
+        xs.append(x)
+    xs, us = np.array(xs), np.array(us)
+    dt = tuning.control_dt_s
+    before_gust = int(2.5 / dt)
+    row = {"controller": name, "wind": wind, "not_optimal_steps": int(not_optimal),
+           "peak_tilt_deg": float(np.degrees(np.abs(us[:, :2]).max())),
+           "peak_speed_mps": float(np.abs(xs[:, 3:]).max())}
+    for axis, label in enumerate("ned"):
+        frac = xs[:, axis] / PAPER_GOAL[axis]
+        reached = np.flatnonzero(frac >= 0.9)
+        row[f"rise_{label}_s"] = float((reached[0] - np.argmax(frac >= 0.1)) * dt) if reached.size else math.inf
+        row[f"overshoot_{label}_cm"] = float(max(0.0, frac[:before_gust].max() - 1.0) * 100)
+        row[f"final_error_{label}_cm"] = float(abs(xs[-1, axis] - PAPER_GOAL[axis]) * 100)
+    return row
+
+
+def paper_table(tuning: Tuning, seconds: float) -> list[dict]:
+    """Print and return the paper-manoeuvre figures for every controller and wind."""
+    print(f"paper manoeuvre: hover -> 1 m north/east/up, linear plant, {seconds:g} s, control_dt_s="
+          f"{tuning.control_dt_s}, N={tuning.horizon_steps}, terminal_set={tuning.terminal_set}")
+    print(f"{'controller':16s} {'wind':9s} {'rise n/e/d s':>16s} {'overshoot cm':>17s} {'final err cm':>17s} "
+          f"{'tilt deg':>8s} {'|v| m/s':>7s} {'!opt':>4s}")
+    rows = []
+    for name in ("mpc", "mpc-offset-free", "lqr", "pid"):
+        for wind in PAPER_WINDS:
+            r = paper_manoeuvre(tuning, name, wind, seconds)
+            rows.append(r)
+            print(f"{name:16s} {wind:9s} " + "/".join(f"{r[f'rise_{a}_s']:.2f}" for a in "ned").rjust(16)
+                  + " " + "/".join(f"{r[f'overshoot_{a}_cm']:.1f}" for a in "ned").rjust(17)
+                  + " " + "/".join(f"{r[f'final_error_{a}_cm']:.2f}" for a in "ned").rjust(17)
+                  + f" {r['peak_tilt_deg']:8.1f} {r['peak_speed_mps']:7.2f} {r['not_optimal_steps']:4d}")
+    return rows
+
+
 def growth_exponent(horizons: list[int], values: list[float]) -> float:
     """Least-squares slope of log(value) against log(N): 1 means linear growth."""
     return float(np.polyfit(np.log(horizons), np.log(values), 1)[0])
@@ -76,8 +138,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=2000, help="closed-loop steps per configuration (default 2000)")
     parser.add_argument("--horizons", default=",".join(map(str, HORIZONS)), help="comma-separated N values")
     parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    parser.add_argument("--paper", action="store_true",
+                        help="instead: the paper's manoeuvre per controller and wind (rise, overshoot, offset)")
+    parser.add_argument("--seconds", type=float, default=5.0, help="flight time of --paper (default 5)")
     args = parser.parse_args(argv)
     base = load_tuning(args.tuning)
+    if args.paper:
+        rows = paper_table(base, args.seconds)
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump({"tuning": args.tuning, "seconds": args.seconds, "paper": rows}, fh, indent=2)
+        return 0
     horizons = [int(v) for v in args.horizons.split(",")]
     results = []
     print(f"companion bench: {args.steps} closed-loop steps per row, control_dt_s={base.control_dt_s}, "

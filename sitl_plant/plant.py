@@ -175,17 +175,19 @@ class Plant:
             raise ValueError("place: need finite pos (3), vel (3), q (4) and rates (3)")
         q = values[6:10]
         n = math.sqrt(sum(c * c for c in q))
+        if n < 1e-6:
+            raise ValueError(f"q_ned_frd: zero quaternion {q_ned_frd!r}")
         values[6:10] = [c / n for c in q]
-        self._landed = values[PD] >= self.ground_d_m
-        if self._landed:
+        landed = values[PD] >= self.ground_d_m
+        if landed:
             values = rest_on_ground(values, self.ground_d_m)
         if rotor_thrust_n is None:
-            each = 0.0 if self._landed else self.vehicle.mass_kg * self.vehicle.gravity_mps2 / 4
+            each = 0.0 if landed else self.vehicle.mass_kg * self.vehicle.gravity_mps2 / 4
             rotor_thrust_n = (each,) * 4
         rotors = tuple(float(f) for f in rotor_thrust_n)
         if len(rotors) != 4 or not _finite(*rotors):
             raise ValueError(f"rotor_thrust_n: need 4 finite values, got {rotor_thrust_n!r}")
-        self._x, self._rotors, self._acc = values, rotors, (0.0, 0.0, 0.0)
+        self._x, self._rotors, self._acc, self._landed = values, rotors, (0.0, 0.0, 0.0), landed
         self._att.reset()
         self._pos.reset()
 
@@ -206,20 +208,30 @@ class Plant:
         n = math.sqrt(sum(c * c for c in q))
         if abs(n - 1.0) > 0.05:
             raise ValueError(f"q_ned_frd: norm {n:.4f} is not 1")
-        if not (isinstance(thrust_norm, (int, float)) and math.isfinite(thrust_norm)
-                and 0.0 <= thrust_norm <= 1.0):
+        try:
+            thrust = float(thrust_norm)
+            yaw_rate = 0.0 if yaw_rate_radps is None else float(yaw_rate_radps)
+        except (TypeError, ValueError):
+            raise ValueError(f"thrust_norm/yaw_rate_radps: must be numbers, got {thrust_norm!r}, "
+                             f"{yaw_rate_radps!r}") from None
+        if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
             raise ValueError(f"thrust_norm: must be within [0, 1], got {thrust_norm!r}")
-        if yaw_rate_radps is not None and not math.isfinite(yaw_rate_radps):
+        if not math.isfinite(yaw_rate):
             raise ValueError(f"yaw_rate_radps: must be finite, got {yaw_rate_radps!r}")
         self._enter("attitude")
         self._q_sp = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
-        self._thrust_sp = float(thrust_norm)
-        self._yaw_rate_ff = float(yaw_rate_radps or 0.0)
+        self._thrust_sp = thrust
+        self._yaw_rate_ff = yaw_rate
 
     def command_position(self, pos_ned_m, yaw_rad: float) -> None:
         """Hold / go to ``pos_ned_m`` (NED, m) with heading ``yaw_rad`` using the internal
         position controller (speed-limited as PX4's MPC_XY_CRUISE, MPC_Z_VEL_MAX_*)."""
-        p = tuple(float(c) for c in pos_ned_m)
+        try:
+            p = tuple(float(c) for c in pos_ned_m)
+            yaw_rad = float(yaw_rad)
+        except (TypeError, ValueError):
+            raise ValueError(f"pos_ned_m/yaw_rad: must be numbers, got {pos_ned_m!r}, "
+                             f"{yaw_rad!r}") from None
         if len(p) != 3 or not _finite(*p, yaw_rad):
             raise ValueError(f"pos_ned_m/yaw_rad: must be finite, got {pos_ned_m!r}, {yaw_rad!r}")
         self._enter("position")

@@ -216,3 +216,15 @@ def test_dryden_as_force_is_the_drag_force_of_the_same_air_at_rest():
         assert f.wind_velocity_ned_mps == (0.0, 0.0, 0.0) and a.wind_force_ned_n == (0.0, 0.0, 0.0)
     east = np.mean([a.wind_velocity_ned_mps[1] for a in air])
     assert 1.0 < east < 3.5  # wind from the west, about 2.1 m/s mean at 10 ft
+
+
+def test_setpoints_accept_numpy_scalars_and_arrays():
+    plant = Plant(VEHICLE, Scenario("calm"))
+    plant.place((0, 0, -10.0))
+    plant.command_attitude(np.array([1, 0, 0, 0], dtype=np.float32), np.float32(HOVER))
+    assert plant.attitude_target[1] == pytest.approx(HOVER, rel=1e-6)
+    plant.command_position(np.array([0.0, 0.0, -10.0]), np.float64(0.0))
+    assert plant.mode == "position"
+    with pytest.raises(ValueError):
+        plant.place((0, 0, -10.0), q_ned_frd=(0, 0, 0, 0))
+    assert plant.state.pos_ned_m[2] == -10.0  # a rejected place changes nothing

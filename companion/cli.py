@@ -114,7 +114,7 @@ async def run_flight(options, ui_name: str, title: str):
 def print_summary(summary, out=None) -> None:
     out = out or sys.stdout
     print(f"outcome: {summary.outcome}", file=out)
-    if summary.log_path is not None:
+    if summary.log_path is not None and Path(summary.log_path).exists():
         print(f"flight log: {summary.log_path}", file=out)
     s = summary.stats
     if s is not None and s.steps:

@@ -166,7 +166,8 @@ class _Flight:
         self.ui = ui
         self.interrupt = interrupt if interrupt is not None else asyncio.Event()
         self.tuning = options.tuning
-        self.controller = make_controller(options.controller, options.tuning)
+        self.make_controller = make_controller
+        self.controller: Any = None
         self.attitude_setpoint = attitude_setpoint
         self.solver = ThreadPoolExecutor(max_workers=1, thread_name_prefix="controller")
         self.events: list[str] = []
@@ -199,6 +200,7 @@ class _Flight:
         self.last_status = ""
         self.yaw_rad = 0.0
         self.disarm_attempts = 0
+        self.offboard_attempts = 1
         self.watchdog = Watchdog(
             clock, self._watchdog_close, link.telemetry_age_s,
             setpoint_timeout_s=self.cfg.safety.setpoint_timeout_s,
@@ -282,10 +284,17 @@ class _Flight:
 
     # the loop ---------------------------------------------------------------------------
     async def run(self) -> None:
+        # Building an MPC (terminal set, solver setup) takes a while: not on the event loop.
+        try:
+            self.controller = await self.loop.run_in_executor(
+                self.solver, self.make_controller, self.o.controller, self.tuning)
+        except ValueError as e:    # TuningError is a ValueError
+            raise FlightAborted(f"refused: controller {self.o.controller}: {e}") from None
+        await self.link.wait_for_telemetry(self.cfg.flight.preflight_timeout_s)
+        self.t0_s = self.clock.now_s()
         await self.preflight()
         self.open_log()
         self.watchdog.start()
-        self.t0_s = self.clock.now_s()
         self.wall_start_s = time.monotonic()
         await self.link.arm()
         self.event("armed")
@@ -498,10 +507,18 @@ class _Flight:
                 self.controller.reset()
                 self.climb_from = state.pos_ned_m.copy()
                 self.set_stage("climb")
-            elif stage_t > 5.0:
-                self.outcome = "failed: vehicle did not report OFFBOARD within 5 s"
+            elif stage_t > 7.0:
+                answer = ("no answer yet" if task is None or not task.done()
+                          else "request acknowledged")
+                self.outcome = f"failed: vehicle did not report OFFBOARD within 7 s ({answer})"
                 self.event(self.outcome)
                 self.abort_to("land")
+            elif task is not None and task.done() and stage_t > 2.0 * self.offboard_attempts \
+                    and self.offboard_attempts < 3:
+                # PX4 acks DO_SET_MODE twice (ACCEPTED, then the real result) and MAVSDK returns
+                # on the first: a refusal shows only as no OFFBOARD in the heartbeat. Ask again.
+                self.offboard_attempts += 1
+                self.offboard_task = asyncio.ensure_future(link.start_offboard())
         elif self.stage == "climb":
             start = self.origin + np.asarray(self.o.mission.start.pos_ned_m)
             close = np.linalg.norm(state.pos_ned_m - start) < fc.start_tolerance_m
@@ -633,7 +650,7 @@ class _Flight:
             sp_yaw_deg=row.sp_yaw_deg, sp_thrust_norm=row.sp_thrust_norm,
             dist_ned_mps2=row.dist_ned_mps2,
             solve_ms_p50=_percentile(tail, 50), solve_ms_p99=_percentile(tail, 99),
-            rate_hz=self.steps / t if t > 0 else math.nan,
+            rate_hz=1e3 / _percentile(self.periods_ms[-100:], 50) if self.periods_ms else math.nan,
             missed_deadlines=self.missed, state_age_ms=row.state_age_ms,
             waypoint_index=row.waypoint_index,
             waypoint_count=len(self.o.mission.waypoints),

@@ -239,10 +239,14 @@ class VehicleLink:
         self.param = ParamAsync(system)
         self.gate = SetpointGate(self.offboard)
         self._start_telemetry_tasks()
-        try:
-            await self.telemetry.set_rate_position_velocity_ned(self.position_rate_hz)
-        except Exception:
-            pass   # a vehicle that ignores SET_MESSAGE_INTERVAL keeps its default rate
+        # LOCAL_POSITION_NED up (PX4 default 30 Hz), ATTITUDE_QUATERNION down (only logged):
+        # every message we subscribe to crosses into Python.
+        for set_rate, hz in ((self.telemetry.set_rate_position_velocity_ned, self.position_rate_hz),
+                             (self.telemetry.set_rate_attitude_quaternion, 10.0)):
+            try:
+                await set_rate(hz)
+            except Exception:
+                pass   # a vehicle that ignores SET_MESSAGE_INTERVAL keeps its default rate
         return self
 
     async def close(self) -> None:

@@ -9,9 +9,10 @@ so that PX4's own offboard-loss failsafe can act:
 - telemetry from the vehicle (`telemetry_age_wall_s()`), lost after `telemetry_timeout_s`.
 
 Timeouts are in the flight's clock (vehicle seconds on the vehicle clock, so a sped-up simulation
-trips at the same simulated time), converted to wall time with the clock's rate, and never
-shorter than `min_timeout_wall_s` (host scheduling noise is in wall time). Because the thread
-does not need the event loop, a frozen loop cannot stop it.
+trips at the same simulated time; the vehicle clock keeps running from the wall clock when the
+loop or the telemetry stops) and must also have lasted `min_timeout_wall_s` of wall time (host
+scheduling noise is in wall time). Telemetry silence is measured in wall time and converted with
+the clock's rate. Because the thread does not need the event loop, a frozen loop cannot stop it.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ class Watchdog:
         self._lock = threading.Lock()
         self._watching = False
         self._last_feed_wall_s = 0.0
+        self._last_feed_clock_s = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="watchdog", daemon=True)
         self.trips: list[str] = []
@@ -64,6 +66,7 @@ class Watchdog:
         with self._lock:
             self._watching = True
             self._last_feed_wall_s = self._wall_now_s()
+            self._last_feed_clock_s = self._clock.now_s()
 
     def pause(self) -> None:
         """Stop watching (streaming ended on purpose)."""
@@ -74,6 +77,7 @@ class Watchdog:
         """A fresh controller output has just been sent."""
         with self._lock:
             self._last_feed_wall_s = self._wall_now_s()
+            self._last_feed_clock_s = self._clock.now_s()
 
     @property
     def watching(self) -> bool:
@@ -87,10 +91,11 @@ class Watchdog:
         with self._lock:
             if not self._watching:
                 return None
-            setpoint_age = now_wall_s - self._last_feed_wall_s
-        if setpoint_age > self._wall_timeout(self.setpoint_timeout_s):
-            return (f"watchdog: no fresh controller output for "
-                    f"{setpoint_age / self._clock.wall_per_clock_s():.2f} s "
+            setpoint_age_wall = now_wall_s - self._last_feed_wall_s
+            last_feed_clock_s = self._last_feed_clock_s
+        setpoint_age = self._clock.now_s() - last_feed_clock_s
+        if setpoint_age > self.setpoint_timeout_s and setpoint_age_wall > self._min_timeout_wall_s:
+            return (f"watchdog: no fresh controller output for {setpoint_age:.2f} s "
                     f"(limit {self.setpoint_timeout_s:g} s)")
         telemetry_age = self._telemetry_age_wall_s()
         if telemetry_age > self._wall_timeout(self.telemetry_timeout_s):

@@ -36,6 +36,15 @@ def test_vehicle_clock_follows_a_sped_up_vehicle(speed):
     assert clock.wall_per_clock_s() == pytest.approx(1.0 / speed, rel=0.05)
 
 
+def test_rate_is_not_guessed_from_a_short_span():
+    wall = ScriptedWall()
+    clock = VehicleClock(wall, min_span_s=0.3)
+    clock.observe(0.0)
+    wall.t += 0.05
+    clock.observe(1.0)          # a burst: 1 s of vehicle time in 50 ms of wall
+    assert clock.rate == 1.0
+
+
 def test_vehicle_clock_never_runs_backwards_and_restarts_on_reboot():
     wall = ScriptedWall()
     clock = VehicleClock(wall)
@@ -53,11 +62,11 @@ def test_vehicle_clock_never_runs_backwards_and_restarts_on_reboot():
 def test_vehicle_clock_keeps_running_when_telemetry_stops():
     wall = ScriptedWall()
     clock = VehicleClock(wall)
-    for k in range(20):
+    for k in range(50):
         wall.t = 100.0 + 0.01 * k
         clock.observe(2.0 * 0.01 * k)
     wall.t += 1.0
-    assert clock.now_s() == pytest.approx(2.0 * 0.19 + 2.0, rel=0.01)
+    assert clock.now_s() == pytest.approx(2.0 * 0.49 + 2.0, rel=0.01)
 
 
 def test_sleep_until_on_a_fast_vehicle_takes_less_wall_time():
@@ -68,8 +77,8 @@ def test_sleep_until_on_a_fast_vehicle_takes_less_wall_time():
         loop = asyncio.get_running_loop()
         start = loop.time()
         # feed a 4x vehicle for a while so the rate is learnt
-        for k in range(1, 21):
-            await asyncio.sleep(0.005)
+        for k in range(1, 41):
+            await asyncio.sleep(0.01)
             clock.observe((loop.time() - start) * 4.0)
         t0 = clock.now_s()
         w0 = loop.time()
@@ -89,3 +98,26 @@ def test_wall_clock_and_factory():
     t = iter([1.0, 2.5])
     c = WallClock(lambda: next(t))
     assert (c.now_s(), c.now_s()) == (1.0, 2.5)
+
+
+def test_a_burst_of_late_samples_does_not_push_the_clock_ahead():
+    """A stalled event loop hands over 0.5 s of samples at once; the clock must stay on time."""
+    wall = ScriptedWall()
+    clock = VehicleClock(wall)
+    speed = 3.0
+    k = 0
+    for _ in range(100):                   # 1 s of normal telemetry every 10 ms
+        wall.t = 100.0 + 0.01 * k
+        clock.observe(speed * 0.01 * k)
+        k += 1
+    stalled_at = wall.t
+    wall.t = stalled_at + 0.5              # the loop was blocked for 0.5 s ...
+    for j in range(1, 51):                 # ... and now processes everything queued
+        clock.observe(speed * (stalled_at - 100.0 + 0.01 * j))
+        wall.t += 0.0001
+    for _ in range(30):                    # then normal again
+        wall.t += 0.01
+        true_now = speed * (wall.t - 100.0)
+        clock.observe(true_now)
+    assert clock.now_s() == pytest.approx(speed * (wall.t - 100.0), abs=0.05)
+    assert clock.rate == pytest.approx(speed, rel=0.2)

@@ -1,0 +1,44 @@
+"""End to end: take off, fly the paper mission in each paper wind case and in a breeze, land,
+disarm — real MAVSDK, real plant server, errors measured on the plant's ground truth."""
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from companion.logs import read_flight_log
+from conftest import fly_on_plant, read_truth, takeoff_point
+
+# (scenario, controller, bound on the mean |error| per axis over the last second of the hold, m)
+CASES = [
+    ("paper-constant", "mpc", 0.15),
+    ("paper-gust", "mpc", 0.15),
+    ("paper-gaussian", "mpc", 0.15),
+    ("breeze", "mpc-offset-free", 0.15),
+]
+
+
+@pytest.mark.parametrize("scenario, controller, bound_m", CASES)
+def test_paper_mission_lands_on_target(tmp_path, scenario, controller, bound_m):
+    summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, scenario=scenario,
+                                                 controller=controller))
+    assert summary.outcome == "landed", summary.events
+    assert summary.mission_completed and summary.landed
+    assert summary.stats.steps > 100 and summary.stats.solve_ms_p50 > 0.0
+
+    truth = read_truth(plant.log_path)
+    flight = read_flight_log(summary.log_path)
+    assert truth["armed"][-1] == 0 and truth["landed"][-1] == 1   # landed and disarmed
+    assert "OFFBOARD" in set(truth["mode"]) and truth["sp_rejected_count"][-1] == 0
+
+    # Final position error at the end of the +1 m N/E/up hold, on the plant's true state.
+    mission_rows = flight["phase"] == "mission"
+    t_end = flight["vehicle_time_s"][mission_rows][-1]
+    window = (truth["t_s"] > t_end - 1.0) & (truth["t_s"] <= t_end)
+    target = takeoff_point(truth) + np.array([1.0, 1.0, -3.0])
+    pos = np.column_stack([truth["pos_n_m"], truth["pos_e_m"], truth["pos_d_m"]])[window]
+    error = np.abs(pos.mean(axis=0) - target)
+    assert np.all(error < bound_m), f"final error N/E/D {error.round(3)} m in {scenario}"
+    # ... and the vehicle came down near where the mission ended, not somewhere else.
+    last = np.array([truth["pos_n_m"][-1], truth["pos_e_m"][-1]])
+    assert np.linalg.norm(last - target[:2]) < 0.5

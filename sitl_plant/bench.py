@@ -17,6 +17,8 @@ import statistics
 import sys
 import time
 
+import numpy as np
+
 from sitl_plant.plant import Plant
 from sitl_plant.rotation import quat_from_euler
 from sitl_plant.scenario import load_scenario
@@ -42,6 +44,18 @@ def run_case(mode: str, scenario_name: str, seconds: float, rate_hz: float, seed
     start = time.perf_counter()
     plant.advance(seconds)
     return time.perf_counter() - start
+
+
+def dryden_alone_us(seconds: float, rate_hz: float, seed: int) -> float:
+    """Microseconds per physics step of the dryden-moderate wind process on its own."""
+    (component,) = load_scenario("dryden-moderate").wind
+    dt_s = 1.0 / rate_hz
+    process = component.model.start(np.random.default_rng(seed), dt_s)
+    steps = round(seconds * rate_hz)
+    start = time.perf_counter()
+    for k in range(steps):
+        process.sample(k * dt_s, (0.0, 0.0, -5.0), 5.0)
+    return (time.perf_counter() - start) / steps * 1e6
 
 
 def attitude_step(axis: int, step_deg: float, rate_hz: float) -> dict:
@@ -90,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         results.append(row)
         print(f"{mode:<10} {scenario:<16} {row['steps_per_s']:>10.0f} "
               f"{row['real_time_factor']:>11.1f}x")
+    wind_us = statistics.median(dryden_alone_us(args.seconds, args.rate_hz, args.seed)
+                                for _ in range(args.repeat))
+    print(f"dryden-moderate wind process alone: {wind_us:.2f} us per step")
     steps_response = [attitude_step(0, 10.0, args.rate_hz), attitude_step(1, 10.0, args.rate_hz),
                       attitude_step(2, 45.0, args.rate_hz)]
     print("inner loop step responses (from hover):")
@@ -100,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         doc = {"command": "sitl-plant bench " + " ".join(argv if argv is not None else
                                                           sys.argv[1:]),
                "python": platform.python_version(), "machine": platform.machine(),
-               "results": results, "step_responses": steps_response}
+               "results": results, "dryden_process_us_per_step": wind_us,
+               "step_responses": steps_response}
         with open(args.json, "w") as f:
             json.dump(doc, f, indent=2)
         print(f"wrote {args.json}")

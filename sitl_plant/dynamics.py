@@ -41,43 +41,50 @@ class QuadrotorDynamics:
     def __init__(self, vehicle: VehicleParams, dt_s: float) -> None:
         self.vehicle = vehicle
         self.dt_s = dt_s
-        self._m = vehicle.mass_kg
+        m = vehicle.mass_kg
+        jx, jy, jz = vehicle.inertia_kgm2
+        kw = vehicle.drag_rotational_nm_per_radps
+        self._inv_m = 1.0 / m
         self._g = vehicle.gravity_mps2
-        self._j = vehicle.inertia_kgm2
-        self._kv = vehicle.drag_linear_n_per_mps
-        self._kv2 = vehicle.drag_quadratic_n_per_mps2
-        self._kw = vehicle.drag_rotational_nm_per_radps
+        self._kv_per_kg = vehicle.drag_linear_n_per_mps / m
+        self._kv2_per_kg = vehicle.drag_quadratic_n_per_mps2 / m
+        # ω̇ = M/J − (gyroscopic) − k_ω ω / J, per axis
+        self._inv_j = (1.0 / jx, 1.0 / jy, 1.0 / jz)
+        self._gyro = ((jz - jy) / jx, (jx - jz) / jy, (jy - jx) / jz)
+        self._damp = (kw / jx, kw / jy, kw / jz)
         tau = vehicle.motor_time_constant_s
         self._decay_half = math.exp(-0.5 * dt_s / tau)
         self._decay_full = math.exp(-dt_s / tau)
 
     def derivative(self, x, thrust_n: float, mx: float, my: float, mz: float,
-                   force_ned_n: Vec3, air_ned_mps: Vec3) -> list[float]:
-        """ẋ for total rotor thrust and body torques held at the given values."""
+                   ext: tuple[float, float, float, float, float, float]) -> list[float]:
+        """ẋ for total rotor thrust and body torques held at the given values.
+
+        ``ext`` = (external acceleration NED (wind force / m + gravity), air velocity NED).
+        """
         _, _, _, vn, ve, vd, qw, qx, qy, qz, wx, wy, wz = x
-        m = self._m
-        # Body z axis in NED (third column of R(q)); thrust acts along −z.
-        bzn = 2.0 * (qx * qz + qw * qy)
-        bze = 2.0 * (qy * qz - qw * qx)
-        bzd = 1.0 - 2.0 * (qx * qx + qy * qy)
-        rn, re, rd = vn - air_ned_mps[0], ve - air_ned_mps[1], vd - air_ned_mps[2]
-        k = self._kv
-        if self._kv2:
-            k += self._kv2 * math.sqrt(rn * rn + re * re + rd * rd)
-        jx, jy, jz = self._j
-        kw = self._kw
+        gn, ge, gd, an, ae, ad = ext
+        rn, re, rd = vn - an, ve - ae, vd - ad
+        k = self._kv_per_kg
+        if self._kv2_per_kg:
+            k += self._kv2_per_kg * math.sqrt(rn * rn + re * re + rd * rd)
+        # Thrust acts along body −z; body z in NED is the third column of R(q).
+        tm = 2.0 * thrust_n * self._inv_m
+        ix, iy, iz = self._inv_j
+        cx, cy, cz = self._gyro
+        dx, dy, dz = self._damp
         return [
             vn, ve, vd,
-            (-thrust_n * bzn - k * rn + force_ned_n[0]) / m,
-            (-thrust_n * bze - k * re + force_ned_n[1]) / m,
-            (-thrust_n * bzd - k * rd + force_ned_n[2]) / m + self._g,
+            gn - tm * (qx * qz + qw * qy) - k * rn,
+            ge - tm * (qy * qz - qw * qx) - k * re,
+            gd - tm * (0.5 - qx * qx - qy * qy) - k * rd,
             0.5 * (-qx * wx - qy * wy - qz * wz),
             0.5 * (qw * wx + qy * wz - qz * wy),
             0.5 * (qw * wy - qx * wz + qz * wx),
             0.5 * (qw * wz + qx * wy - qy * wx),
-            (mx - (jz - jy) * wy * wz - kw * wx) / jx,
-            (my - (jx - jz) * wz * wx - kw * wy) / jy,
-            (mz - (jy - jx) * wx * wy - kw * wz) / jz,
+            mx * ix - cx * wy * wz - dx * wx,
+            my * iy - cy * wz * wx - dy * wy,
+            mz * iz - cz * wx * wy - dz * wz,
         ]
 
     def step(self, x: list[float], rotor_n: Rotors, rotor_cmd_n: Rotors,
@@ -87,23 +94,35 @@ class QuadrotorDynamics:
         w0 = rotor_wrench(v, rotor_n)
         wc = rotor_wrench(v, rotor_cmd_n)
         dh, df = self._decay_half, self._decay_full
-        w_half = [c + (a - c) * dh for a, c in zip(w0, wc)]
-        w_full = [c + (a - c) * df for a, c in zip(w0, wc)]
+        t_h, mx_h, my_h, mz_h = [c + (a - c) * dh for a, c in zip(w0, wc)]
+        t_f, mx_f, my_f, mz_f = [c + (a - c) * df for a, c in zip(w0, wc)]
+        inv_m = self._inv_m
+        ext = (force_ned_n[0] * inv_m, force_ned_n[1] * inv_m, force_ned_n[2] * inv_m + self._g,
+               air_ned_mps[0], air_ned_mps[1], air_ned_mps[2])
         h = self.dt_s
+        hh = 0.5 * h
         f = self.derivative
-        k1 = f(x, *w0, force_ned_n, air_ned_mps)
-        k2 = f([a + 0.5 * h * b for a, b in zip(x, k1)], *w_half, force_ned_n, air_ned_mps)
-        k3 = f([a + 0.5 * h * b for a, b in zip(x, k2)], *w_half, force_ned_n, air_ned_mps)
-        k4 = f([a + h * b for a, b in zip(x, k3)], *w_full, force_ned_n, air_ned_mps)
+        k1 = f(x, w0[0], w0[1], w0[2], w0[3], ext)
+        k2 = f([a + hh * b for a, b in zip(x, k1)], t_h, mx_h, my_h, mz_h, ext)
+        k3 = f([a + hh * b for a, b in zip(x, k2)], t_h, mx_h, my_h, mz_h, ext)
+        k4 = f([a + h * b for a, b in zip(x, k3)], t_f, mx_f, my_f, mz_f, ext)
         h6 = h / 6.0
         xn = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
-        n = math.sqrt(xn[QW] ** 2 + xn[QX] ** 2 + xn[QY] ** 2 + xn[QZ] ** 2)
-        xn[QW] /= n
-        xn[QX] /= n
-        xn[QY] /= n
-        xn[QZ] /= n
-        rotors = tuple(c + (a - c) * df for a, c in zip(rotor_n, rotor_cmd_n))
-        return xn, rotors  # type: ignore[return-value]
+        n = 1.0 / math.sqrt(xn[QW] ** 2 + xn[QX] ** 2 + xn[QY] ** 2 + xn[QZ] ** 2)
+        xn[QW] *= n
+        xn[QX] *= n
+        xn[QY] *= n
+        xn[QZ] *= n
+        rotors = lagged_rotors(rotor_n, rotor_cmd_n, df)
+        return xn, rotors
+
+
+def lagged_rotors(rotor_n: Rotors, rotor_cmd_n: Rotors, decay: float) -> Rotors:
+    """Rotor thrusts after one step of the first-order lag (exact)."""
+    return (rotor_cmd_n[0] + (rotor_n[0] - rotor_cmd_n[0]) * decay,
+            rotor_cmd_n[1] + (rotor_n[1] - rotor_cmd_n[1]) * decay,
+            rotor_cmd_n[2] + (rotor_n[2] - rotor_cmd_n[2]) * decay,
+            rotor_cmd_n[3] + (rotor_n[3] - rotor_cmd_n[3]) * decay)
 
 
 def rest_on_ground(x: list[float], ground_d_m: float) -> list[float]:

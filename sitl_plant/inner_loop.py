@@ -44,7 +44,13 @@ def attitude_rate_setpoint(q: Quat, q_sp: Quat, gains_per_s: Vec3, yaw_weight: f
     if yaw_rate_ff_radps:
         ff = rotate_ned_to_frd(q, (0.0, 0.0, yaw_rate_ff_radps))
         rate = [rate[0] + ff[0], rate[1] + ff[1], rate[2] + ff[2]]
-    return tuple(max(-lim, min(lim, r)) for r, lim in zip(rate, rate_max_radps))  # type: ignore
+    lx, ly, lz = rate_max_radps
+    return (_clamp(rate[0], lx), _clamp(rate[1], ly), _clamp(rate[2], lz))
+
+
+def _clamp(value: float, limit: float) -> float:
+    """``value`` limited to ±``limit``."""
+    return limit if value > limit else (-limit if value < -limit else value)
 
 
 def mix_quad_x(vehicle: VehicleParams, thrust_n: float, torque_frd_nm: Vec3) -> Rotors:
@@ -59,25 +65,29 @@ def mix_quad_x(vehicle: VehicleParams, thrust_n: float, torque_frd_nm: Vec3) -> 
     a = torque_frd_nm[0] / (4.0 * arm)
     b = torque_frd_nm[1] / (4.0 * arm)
     c = torque_frd_nm[2] / (4.0 * k_yaw)
-    t = max(0.0, min(t_max, 0.25 * thrust_n))
-    rp = [-a + b, a - b, a + b, -a - b]
-    hi, lo = max(rp), min(rp)
-    if hi - lo > t_max:  # roll/pitch alone do not fit: scale them
-        s = t_max / (hi - lo)
-        rp = [s * r for r in rp]
-        hi, lo = hi * s, lo * s
-    if t + hi > t_max:  # reduce thrust to keep roll/pitch
-        t = t_max - hi
-    if t + lo < 0.0:  # at low thrust: scale roll/pitch down rather than add thrust
-        s = t / -lo if lo < 0 else 0.0
-        rp = [s * r for r in rp]
-    base = [t + r for r in rp]
-    # Yaw enters with + on rotors 1, 2 (CCW) and − on rotors 3, 4 (CW).
+    t = 0.25 * thrust_n
+    t = 0.0 if t < 0.0 else (t_max if t > t_max else t)
+    # Roll/pitch parts per rotor are (b − a, a − b, a + b, −a − b): symmetric, spread ±(|a| + |b|).
+    spread = abs(a) + abs(b)
+    if 2.0 * spread > t_max:  # roll/pitch alone do not fit: scale them
+        s = t_max / (2.0 * spread)
+        a, b, spread = a * s, b * s, spread * s
+    if t + spread > t_max:  # lower the collective to keep roll/pitch
+        t = t_max - spread
+    if t - spread < 0.0:  # low collective: scale roll/pitch down rather than add thrust
+        s = t / spread
+        a, b = a * s, b * s
+    base = (t + b - a, t + a - b, t + a + b, t - a - b)
+    # Yaw enters with + on rotors 1, 2 (CCW) and − on rotors 3, 4 (CW), within the headroom.
     c_hi = min(t_max - base[0], t_max - base[1], base[2], base[3])
     c_lo = max(-base[0], -base[1], base[2] - t_max, base[3] - t_max)
-    c = max(c_lo, min(c_hi, c)) if c_lo <= c_hi else 0.0
-    out = (base[0] + c, base[1] + c, base[2] - c, base[3] - c)
-    return tuple(max(0.0, min(t_max, f)) for f in out)  # type: ignore[return-value]
+    c = (c_hi if c > c_hi else (c_lo if c < c_lo else c)) if c_lo <= c_hi else 0.0
+    return (_clip(base[0] + c, t_max), _clip(base[1] + c, t_max),
+            _clip(base[2] - c, t_max), _clip(base[3] - c, t_max))
+
+
+def _clip(f: float, t_max: float) -> float:
+    return 0.0 if f < 0.0 else (t_max if f > t_max else f)
 
 
 class AttitudeController:
@@ -107,19 +117,18 @@ class AttitudeController:
         self.rate_setpoint_radps = rate_sp
         prev = self._prev_rates if self._prev_rates is not None else rates_frd_radps
         self._prev_rates = rates_frd_radps
-        j = self.vehicle.inertia_kgm2
-        torque = []
-        for i in range(3):
+        j, kp, ki, kd, i_lim = self.vehicle.inertia_kgm2, self._kp, self._ki, self._kd, self._i_lim
+        integral = self._integral
+        torque = [0.0, 0.0, 0.0]
+        for i in (0, 1, 2):
             err = rate_sp[i] - rates_frd_radps[i]
             if integrate:
-                lim = self._i_lim[i]
                 # PX4: weaken the integral for large rate errors (no bounce-back after a flip).
-                i_factor = max(0.0, 1.0 - (err / _I_FADE_RADPS) ** 2)
-                self._integral[i] = max(-lim, min(lim, self._integral[i]
-                                                  + i_factor * self._ki[i] * err * dt_s))
+                i_factor = 1.0 - (err / _I_FADE_RADPS) ** 2
+                if i_factor > 0.0:
+                    integral[i] = _clamp(integral[i] + i_factor * ki[i] * err * dt_s, i_lim[i])
             else:
-                self._integral[i] = 0.0
+                integral[i] = 0.0
             rate_dot = (rates_frd_radps[i] - prev[i]) / dt_s
-            acc = self._kp[i] * err + self._integral[i] - self._kd[i] * rate_dot
-            torque.append(j[i] * acc)
-        return mix_quad_x(self.vehicle, thrust_norm * self.vehicle.thrust_max_n, tuple(torque))
+            torque[i] = j[i] * (kp[i] * err + integral[i] - kd[i] * rate_dot)
+        return mix_quad_x(self.vehicle, thrust_norm * self.vehicle.thrust_max_n, torque)

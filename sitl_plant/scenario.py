@@ -41,6 +41,7 @@ class Scenario:
             raise ConfigError(f"name: must be a non-empty string, got {self.name!r}")
         if not isinstance(self.description, str):
             raise ConfigError(f"description: must be a string, got {self.description!r}")
+        object.__setattr__(self, "wind", tuple(self.wind))
         for i, c in enumerate(self.wind):
             if not isinstance(c, WindComponent):
                 raise ConfigError(f"wind[{i}]: must be a WindComponent, got {c!r}")

@@ -18,7 +18,6 @@ targets that cancel the estimated disturbance for the offset-free MPC. Only ``q`
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import osqp

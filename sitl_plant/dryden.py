@@ -65,8 +65,17 @@ def mil_f_8785c_low_altitude(height_m: float, wind_speed_20ft_mps: float,
     else:
         sigma_uv = sigma_horizontal_mps
         sigma_w = sigma_uv / ratio_uv_over_w
-    mean = wind_speed_20ft_mps * math.log(h_ft / Z0_FT) / math.log(20.0 / Z0_FT)
+    mean = mean_wind_speed_mps(height_m, wind_speed_20ft_mps)
     return DrydenIntensity(length_uv_m, length_uv_m, h_ft * FT_M, sigma_uv, sigma_uv, sigma_w, mean)
+
+
+def mean_wind_speed_mps(height_m: float, wind_speed_20ft_mps: float) -> float:
+    """MIL-F-8785C mean wind at ``height_m`` (log profile, height clamped to 10–1000 ft)."""
+    h_ft = min(max(height_m / FT_M, H_MIN_FT), H_MAX_FT)
+    return wind_speed_20ft_mps * math.log(h_ft / Z0_FT) / _LOG_20FT
+
+
+_LOG_20FT = math.log(20.0 / Z0_FT)
 
 
 @dataclass(frozen=True)
@@ -119,7 +128,6 @@ class _Discrete:
     c_w: tuple[float, float]
     stationary_v: tuple[float, float]       # std of the two states (uncorrelated when stationary)
     stationary_w: tuple[float, float]
-    mean_speed_mps: float
 
 
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(24)
@@ -154,8 +162,7 @@ def discretise(intensity: DrydenIntensity, airspeed_mps: float, dt_s: float) -> 
     gain_u = intensity.sigma_u_mps * math.sqrt(-math.expm1(-2.0 * dt_s / tu))
     av, lv, cv, sv = _second_order(intensity.length_v_m / airspeed_mps, intensity.sigma_v_mps, dt_s)
     aw, lw, cw, sw = _second_order(intensity.length_w_m / airspeed_mps, intensity.sigma_w_mps, dt_s)
-    return _Discrete(phi_u, gain_u,
-                     av, lv, cv, aw, lw, cw, sv, sw, intensity.mean_speed_mps)
+    return _Discrete(phi_u, gain_u, av, lv, cv, aw, lw, cw, sv, sw)
 
 
 class DrydenProcess:
@@ -220,7 +227,7 @@ class DrydenProcess:
     def sample(self, t_s: float, pos_ned_m: Vec3, height_m: float) -> Vec3:
         u, v, w = self.turbulence(height_m)
         cn, ce = self._along
-        if self.model.include_mean_wind:
-            u += self._d.mean_speed_mps
+        if self.model.include_mean_wind:  # the exact height, not the filters' height bin
+            u += mean_wind_speed_mps(height_m, self.model.wind_speed_20ft_mps)
         # v is to the right of the direction the air moves: (−sin χ, cos χ) in NED.
         return (u * cn - v * ce, u * ce + v * cn, w)

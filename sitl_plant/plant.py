@@ -21,7 +21,8 @@ from sitl_plant.dryden import DrydenTurbulence
 from sitl_plant.dynamics import PD, PE, PN, VD, VE, VN, QuadrotorDynamics, rest_on_ground
 from sitl_plant.inner_loop import AttitudeController
 from sitl_plant.position_control import PositionController
-from sitl_plant.rotation import QUAT_IDENTITY, Quat, Vec3, euler_from_quat, quat_from_yaw
+from sitl_plant.rotation import (QUAT_IDENTITY, Quat, Vec3, euler_from_quat, quat_from_euler,
+                                 quat_from_yaw)
 from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import VehicleParams
 from sitl_plant.wind import WindProcess
@@ -222,6 +223,15 @@ class Plant:
         self._q_sp = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
         self._thrust_sp = thrust
         self._yaw_rate_ff = yaw_rate
+
+    def command_attitude_euler(self, roll_rad: float, pitch_rad: float, yaw_rad: float,
+                               thrust_norm: float, yaw_rate_radps: float | None = None) -> None:
+        """:meth:`command_attitude` with Z-Y-X Euler angles (rad) instead of a quaternion."""
+        if not _finite(roll_rad, pitch_rad, yaw_rad):
+            raise ValueError(f"roll/pitch/yaw: must be finite, got {roll_rad!r}, {pitch_rad!r}, "
+                             f"{yaw_rad!r}")
+        self.command_attitude(quat_from_euler(roll_rad, pitch_rad, yaw_rad), thrust_norm,
+                              yaw_rate_radps)
 
     def command_position(self, pos_ned_m, yaw_rad: float) -> None:
         """Hold / go to ``pos_ned_m`` (NED, m) with heading ``yaw_rad`` using the internal

@@ -228,3 +228,14 @@ def test_setpoints_accept_numpy_scalars_and_arrays():
     with pytest.raises(ValueError):
         plant.place((0, 0, -10.0), q_ned_frd=(0, 0, 0, 0))
     assert plant.state.pos_ned_m[2] == -10.0  # a rejected place changes nothing
+
+
+def test_euler_attitude_command_matches_the_quaternion_one():
+    a, b = Plant(VEHICLE, Scenario("calm")), Plant(VEHICLE, Scenario("calm"))
+    for plant in (a, b):
+        plant.place((0, 0, -10.0))
+    a.command_attitude_euler(0.1, -0.05, 0.4, 0.55)
+    b.command_attitude(quat_from_euler(0.1, -0.05, 0.4), 0.55)
+    assert a.advance(0.5)[-1] == b.advance(0.5)[-1]
+    with pytest.raises(ValueError):
+        a.command_attitude_euler(math.nan, 0.0, 0.0, 0.5)

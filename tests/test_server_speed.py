@@ -1,0 +1,130 @@
+"""--speed-factor: the same flight, scripted in simulated time, at 1x and 10x.
+
+The 10x run must take a fraction of the wall time and give the same ground truth (same seed,
+same setpoint sequence) within a tolerance set by the client's reaction time, which is 10x
+longer in simulated time at 10x.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from server_harness import MavClient, PlantProcess, free_udp_port, free_udp_socket, quat_from_euler
+from test_server_raw import read_truth
+
+START_S = 1.0  # the script starts at this sim time in both runs (the 10x plant is up by then)
+FLIGHT_S = 5.5
+SETPOINT_PERIOD_S = 0.05
+LEVEL = (1.0, 0.0, 0.0, 0.0)
+QUIET = (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+         mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+         mavlink.MAVLINK_MSG_ID_ODOMETRY, mavlink.MAVLINK_MSG_ID_ALTITUDE,
+         mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, mavlink.MAVLINK_MSG_ID_VFR_HUD,
+         mavlink.MAVLINK_MSG_ID_TIMESYNC, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT)
+
+
+def scripted_setpoint(t_s: float) -> tuple[tuple[float, float, float, float], float]:
+    """(q_ned_frd, thrust) the script flies at sim time ``t_s``."""
+    if t_s < 2.4:
+        return LEVEL, 0.3
+    if t_s < 3.6:
+        return LEVEL, 0.56
+    if t_s < 4.6:
+        return quat_from_euler(math.radians(3.0), math.radians(-2.0), math.radians(10.0)), 0.5
+    return LEVEL, 0.47
+
+
+def fly_scripted(speed: float, log_path) -> float:
+    """Fly the script against a fresh plant at ``speed``; return the wall time of the flight."""
+    sock = free_udp_socket()
+    with PlantProcess("--speed-factor", str(speed), "--scenario", "paper-gaussian", "--seed", "3",
+                      offboard_remote_port=sock.getsockname()[1], gcs_remote_port=free_udp_port(),
+                      log_path=log_path) as proc:
+        client = MavClient(sock, proc.ready.offboard_local)
+        try:
+            client.heartbeat()
+            # Only ATTITUDE (the client's view of sim time) stays: a Python client parsing
+            # ~4000 messages per wall second at 10x would lag on a busy machine.
+            for msg_id in QUIET:
+                client.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)
+            client.poll(0.005)
+            assert client.sim_time_s() < START_S - 0.2, "plant started too late for the script"
+            while client.sim_time_s() < START_S:
+                client.poll(0.0002)
+            wall_start = time.monotonic()
+            next_sp = START_S
+            armed = offboard = False
+            while client.sim_time_s() < FLIGHT_S:
+                client.poll(0.0002)
+                now = client.sim_time_s()
+                if not armed and now >= START_S + 0.1:
+                    client.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                    armed = True
+                if not offboard and now >= 2.4:
+                    client.command_long(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+                    offboard = True
+                if now >= next_sp:
+                    q, thrust = scripted_setpoint(next_sp)
+                    client.set_attitude(q, thrust, time_boot_ms=int(next_sp * 1000))
+                    next_sp += SETPOINT_PERIOD_S
+            wall = time.monotonic() - wall_start
+        finally:
+            client.close()
+        assert proc.stop() == 0
+    return wall
+
+
+def change_times(truth: dict) -> np.ndarray:
+    """Sim times at which the plant started tracking each scripted change (from its log)."""
+    t = truth["t_s"]
+    def first(mask):
+        hits = np.flatnonzero(mask)
+        return t[hits[0]] if hits.size else np.inf
+    return np.array([
+        first(truth["mode"] == "OFFBOARD"),
+        first(truth["sp_thrust_norm"] > 0.55),
+        first(truth["sp_roll_rad"] > 0.04),
+        first((t > 4.6) & (truth["sp_thrust_norm"] < 0.48) & (truth["mode"] == "OFFBOARD")),
+    ])
+
+
+def test_speed_factor_10_is_faster_and_matches_real_time(tmp_path):
+    wall_1x = fly_scripted(1.0, tmp_path / "x1.csv")
+    a = read_truth(tmp_path / "x1.csv")
+    # Our Python client can be descheduled on a busy machine, and at 10x each of its wall
+    # milliseconds is 10 ms of flight: a run where it reacted late to a scripted change (seen in
+    # the plant's log) says nothing about the server, so it is flown again (at most 4 times).
+    for attempt in range(4):
+        wall_10x = fly_scripted(10.0, tmp_path / f"x10_{attempt}.csv")
+        b = read_truth(tmp_path / f"x10_{attempt}.csv")
+        lag = np.abs(change_times(a) - change_times(b))
+        if lag.max() <= 0.05:
+            break
+    print(f"\n{FLIGHT_S - START_S:.1f} s simulated: wall {wall_1x:.2f} s at 1x, {wall_10x:.2f} s "
+          f"at 10x; change-time differences {np.round(lag, 4)} s after {attempt + 1} 10x run(s)")
+    assert lag.max() <= 0.05
+    assert wall_10x < 0.4 * wall_1x  # figures: see the wire benchmark in docs/plant-server.md
+
+    n = min(len(a["t_s"]), len(b["t_s"]))
+    assert np.array_equal(a["t_s"][:n], b["t_s"][:n])  # the same physics steps
+    upto = a["t_s"][:n] <= FLIGHT_S
+    # The same seed gives the same wind draws, step for step.
+    for name in ("wind_force_n_n", "wind_force_e_n", "wind_force_d_n"):
+        assert np.array_equal(a[name][:n][upto], b[name][:n][upto])
+        assert np.abs(a[name][:n][upto]).max() > 0.0
+    assert set(a["mode"][:n][upto]) == set(b["mode"][:n][upto]) == {"AUTO.LOITER", "OFFBOARD"}
+    height = -a["pos_d_m"][:n][upto]
+    assert height.max() > 0.8  # it flew
+    for axis in ("pos_n_m", "pos_e_m", "pos_d_m"):
+        diff = np.abs(a[axis][:n][upto] - b[axis][:n][upto])
+        assert diff.max() < 0.15, (axis, diff.max())
+    for axis in ("roll_rad", "pitch_rad", "yaw_rad"):
+        diff = np.abs(a[axis][:n][upto] - b[axis][:n][upto])
+        assert diff.max() < 0.05, (axis, diff.max())
+    expected = (FLIGHT_S - START_S) / SETPOINT_PERIOD_S
+    for run in (a, b):  # (nearly) every scripted setpoint arrived within the flight
+        assert run["sp_rx_count"][:n][upto][-1] >= 0.9 * expected

@@ -170,7 +170,8 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
 
     Keys: per-axis ``<figure>.<n|e|d>`` for rise_time_s, overshoot_m, overshoot_pct,
     settling_2pct_s, settling_5cm_s, ss_error_m, rms_m, hold_rms_m, max_abs_m; 3-D figures
-    rms_3d_m, hold_rms_3d_m, max_3d_m, hold_max_3d_m, ss_error_3d_m; max_tilt_deg, final_tilt_deg,
+    rms_3d_m, hold_rms_3d_m, max_3d_m, hold_max_3d_m, ss_error_3d_m; max_tilt_deg (mission),
+    max_tilt_flight_deg (takeoff to landing), final_tilt_deg,
     tilt_violation_s, vel_violation_s.<axis>; loop figures loop_rate_hz, solve_ms_p50/p99/max,
     state_age_ms_p50/p99, missed_deadlines, fallbacks; link figures sp_interval_ms_p50/p99,
     sp_jitter_ms (std of the inter-arrival time), sp_gap_ms_max, sp_rejected, failsafe (0/1).
@@ -199,6 +200,7 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
     out.update(rms_3d_m=fm.rms_3d_m, hold_rms_3d_m=fm.hold_rms_3d_m, max_3d_m=fm.max_3d_m,
                hold_max_3d_m=fm.hold_max_3d_m,
                ss_error_3d_m=fm.steady_state_error_3d_m, max_tilt_deg=fm.max_tilt_deg,
+               max_tilt_flight_deg=fm.max_tilt_flight_deg,
                tilt_violation_s=fm.tilt_violation_s, mission_s=fm.mission_s)
     for axis, v in zip(m.AXES, fm.velocity_violation_s):
         out[f"vel_violation_s.{axis}"] = v
@@ -425,22 +427,24 @@ def plan_flights(cases: Sequence[str], controllers: Sequence[str], seeds: Sequen
                  speed_factor: float, checks: Sequence[str]) -> list[FlightSpec]:
     """The flights of an evaluation: every case × controller × seed, then the checks.
 
-    Checks fly the first case's first two controllers at the first seed again: ``repeat`` at
-    the same speed factor (reproducibility), ``speed-1`` in real time (faithfulness of the
-    speed factor).
+    Checks fly the first controller at the first seed again, on the first case of each of the
+    first two kinds selected (the paper's step, then a hover): ``repeat`` at the same speed
+    factor (reproducibility), ``speed-1`` in real time (faithfulness of the speed factor).
     """
     specs = [FlightSpec(c, ctl, s, speed_factor) for c in cases for ctl in controllers
              for s in seeds]
-    check_pairs = [(cases[0], ctl) for ctl in controllers[:2]] if cases else []
+    firsts: dict[str, str] = {}
+    for c in cases:
+        firsts.setdefault(CASES[c].kind, c)
+    check_cases = list(firsts.values())[:2]
     for check in checks:
-        for case, ctl in check_pairs:
+        if check not in ("repeat", "speed-1"):
+            raise ValueError(f"unknown check {check!r}")
+        for case in check_cases:
             if check == "repeat":
-                specs.append(FlightSpec(case, ctl, seeds[0], speed_factor, "repeat"))
-            elif check == "speed-1":
-                if speed_factor != 1.0:
-                    specs.append(FlightSpec(case, ctl, seeds[0], 1.0, "speed-1"))
-            else:
-                raise ValueError(f"unknown check {check!r}")
+                specs.append(FlightSpec(case, controllers[0], seeds[0], speed_factor, "repeat"))
+            elif speed_factor != 1.0:
+                specs.append(FlightSpec(case, controllers[0], seeds[0], 1.0, "speed-1"))
     return specs
 
 

@@ -480,6 +480,8 @@ class FlightMetrics:
     steady_state_error_3d_m: float
     """Norm of the per-axis steady-state errors."""
     max_tilt_deg: float
+    """Largest tilt during the mission (the paper's peak tilt at the step)."""
+    max_tilt_flight_deg: float
     """Largest tilt while the controller commanded (takeoff, mission, land)."""
     tilt_violation_s: float
     """Time with |roll| or |pitch| above the tilt limit."""
@@ -491,6 +493,10 @@ class FlightMetrics:
 
     def axis(self, name: str) -> AxisMetrics:
         return self.axes[AXES.index(name)]
+
+
+def _max_deg(angles_rad: np.ndarray) -> float:
+    return float(np.degrees(np.max(angles_rad))) if angles_rad.size else float("nan")
 
 
 def _worst(values: list[float]) -> float:
@@ -575,7 +581,8 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
         hold_rms_3d_m=error_stats(tm[hold], norm[hold]).rms,
         hold_max_3d_m=error_stats(tm[hold], norm[hold]).max_abs,
         steady_state_error_3d_m=float(np.linalg.norm([a.steady_state_error_m for a in axes])),
-        max_tilt_deg=float(np.degrees(np.max(tilt))) if tilt.size else float("nan"),
+        max_tilt_deg=_max_deg(tilt_rad(roll[mission], pitch[mission])),
+        max_tilt_flight_deg=_max_deg(tilt),
         tilt_violation_s=tilt_violation_s(tc, roll[controlled], pitch[controlled],
                                           tilt_limit_rad),
         velocity_violation_s=velocity_violation_s(tc, vel[controlled], velocity_limit_mps),

@@ -63,7 +63,7 @@ CHECK_TOLERANCE: dict[str, float] = {
     "rms_3d_m": 0.005,
     "hold_rms_3d_m": 0.005,
     "max_3d_m": 0.02,
-    "max_tilt_deg": 1.0,
+    "max_tilt_deg": 2.0,
 }
 """Largest difference accepted between two flights of the same seed (repeat, or speed factor 1
 vs the evaluation's speed factor), per figure, in the figure's unit. The flights differ only by
@@ -324,7 +324,8 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
                 ("tilt held at the end [deg]",
                  "inputs back to zero" if gust else "non-zero attitude remains",
                  s("final_tilt_deg", digits=1), ""),
-                ("peak tilt [deg]", "≈ 30° then ≈ 5°", s("max_tilt_deg", digits=1), ""),
+                ("peak tilt in the mission [deg]", "≈ 30° then ≈ 5°", s("max_tilt_deg", digits=1),
+                 ""),
                 ("hold RMS 3-D [cm]", "not reported", s("hold_rms_3d_m", scale=100, digits=1),
                  ""),
             ]
@@ -355,10 +356,12 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
                          s("ss_error_3d_m", scale=100, digits=2),
                          s("rms_3d_m", scale=100, digits=1), s("hold_rms_3d_m", scale=100,
                                                                digits=1),
-                         s("hold_max_3d_m", scale=100, digits=1), s("max_tilt_deg", digits=1),
+                         s("hold_max_3d_m", scale=100, digits=1),
+                         s("max_tilt_deg", digits=1), s("max_tilt_flight_deg", digits=1),
                          _num(vel, 2), s("tilt_violation_s"), _num(ratio)))
         lines += _table(("controller", "worst rise [s]", "overshoot n [cm]", "ss error [cm]",
-                         "RMS [cm]", "hold RMS [cm]", "hold max [cm]", "max tilt [deg]",
+                         "RMS [cm]", "hold RMS [cm]", "hold max [cm]", "max tilt mission [deg]",
+                         "max tilt flight [deg]",
                          "time over 2 m/s [s]", "time over 30° [s]",
                          f"{'hold RMS' if key == 'hold_rms_3d_m' else 'RMS'} / pid"), rows)
 

@@ -2,7 +2,7 @@
 
 Real plant server subprocesses, real UDP on 127.0.0.1 (free ports), real MAVSDK, the real
 `companion.flight.fly`: the paper's constant wind and the breeze hover, plain vs offset-free
-MPC, plus a repeat of one flight with the same seed. The claims of issue 6 are asserted on the
+MPC, plus a repeat of one flight per case with the same seed. The claims of issue 6 are asserted on the
 figures the command writes.
 """
 
@@ -15,7 +15,7 @@ import pytest
 from companion import evaluate, plot
 from companion.report import CHECK_TOLERANCE
 
-SPEED_FACTOR = 2.0
+SPEED_FACTOR = evaluate.DEFAULT_SPEED_FACTOR  # the faithful speed of docs/evaluation.md
 CASES = "paper-constant,breeze-hover"
 CONTROLLERS = "mpc,mpc-offset-free"
 
@@ -33,7 +33,7 @@ def evaluation(tmp_path_factory):
 def test_every_flight_landed_and_was_measured_on_ground_truth(evaluation):
     code, out, data = evaluation
     assert code == 0
-    assert len(data["flights"]) == 2 * 2 + 1  # cases x controllers, then one repeat
+    assert len(data["flights"]) == 2 * 2 + 2  # cases x controllers, then a repeat per case
     for f in data["flights"]:
         assert f["outcome"] == "landed", f["run_id"]
         m = f["metrics"]
@@ -60,10 +60,12 @@ def test_offset_free_mpc_removes_the_steady_offset(evaluation):
 
 def test_same_seed_gives_the_same_figures(evaluation):
     _, _, data = evaluation
-    (check,) = data["checks"]
-    assert check["check"] == "repeat"
-    for key, delta in check["delta"].items():
-        assert delta is None or delta <= CHECK_TOLERANCE[key], (key, delta)
+    checks = data["checks"]
+    assert [(c["check"], c["case"], c["controller"]) for c in checks] == [
+        ("repeat", "paper-constant", "mpc"), ("repeat", "breeze-hover", "mpc")]
+    for check in checks:
+        for key, delta in check["delta"].items():
+            assert delta is None or delta <= CHECK_TOLERANCE[key], (check["case"], key, delta)
 
 
 def test_report_tables_and_figures(evaluation):
@@ -72,7 +74,7 @@ def test_report_tables_and_figures(evaluation):
     assert "### paper-constant" in md and "### breeze-hover" in md
     verdicts = re.findall(r"\| 10–90 % rise time.*\| (\*\*(?:not )?met\*\*) \|", md)
     assert len(verdicts) == 1  # the paper table states it, met or not
-    assert "--speed-factor 2" in md and "## Timing" in md
+    assert f"--speed-factor {SPEED_FACTOR:g}" in md and "## Timing" in md
     for name in ("fig4a-positions.png", "fig4b-inputs.png", "controllers-paper-constant.png",
                  "controllers-breeze-hover.png"):
         assert (out / "docs" / "figures" / name).read_bytes()[:4] == b"\x89PNG"

@@ -207,6 +207,7 @@ def test_flight_metrics_of_a_synthetic_mission():
     assert n.max_abs_m == pytest.approx(1.0, abs=1e-6)
     assert n.hold_rms_m < 1e-3
     assert fm.max_tilt_deg == pytest.approx(33.0, abs=1e-6)
+    assert fm.max_tilt_flight_deg == pytest.approx(33.0, abs=1e-6)
     assert fm.tilt_violation_s == pytest.approx(0.6, abs=0.005)
     assert fm.velocity_violation_s[0] > 0.0  # the first-order step starts at 1/tau = 3.3 m/s
 

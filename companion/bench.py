@@ -1,8 +1,8 @@
 """``companion bench``: MPC solve-time distribution over closed-loop steps, per horizon.
 
-Flies the linear model (the paper's plant, exact ZOH at ``control_dt_s``) through the paper's
-manoeuvre repeated (hover -> +1 m north, east and up -> back, every 5 s) in zero-mean Gaussian
-force wind, and times every ``Controller.step`` with ``time.perf_counter`` (this command is a
+Flies the linear model (the paper's plant, exact ZOH at ``control_dt_s``) in zero-mean Gaussian
+force wind through the paper's manoeuvre repeated (hover -> +1 m north, east and up -> back,
+every 5 s: ``step``) or the same corners joined by 1 m/s ramps with preview (``ramp``), and times every ``Controller.step`` with ``time.perf_counter`` (this command is a
 shell; the controllers themselves never read a clock). Prints p50/p99/max per configuration
 and the growth with N; ``--json FILE`` also writes the figures.
 """
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import math
 import platform
@@ -32,17 +33,38 @@ CONFIGS = (  # (label, controller name, terminal_set)
 WIND_SIGMA_N = 0.1
 
 
-def closed_loop_times(tuning: Tuning, name: str, steps: int, seed: int = 0) -> dict:
+SCENARIOS = ("step", "ramp")
+_CORNER = np.array([1.0, 1.0, -1.0])
+_RAMP_SPEED_MPS = 1.0
+
+
+def bench_reference(scenario: str, t_s: float, preview_s: np.ndarray) -> np.ndarray:
+    """Reference rows at ``t_s + preview_s``: the paper's 1 m step on every axis, back and forth
+    every 5 s (``step``), or the same corners joined by 1 m/s ramps with preview (``ramp``, the
+    kind of reference the flight loop sends)."""
+    times = t_s + preview_s
+    if scenario == "step":
+        at_corner = (times // 5.0).astype(int) % 2 == 0
+        rows = np.zeros((times.size, 6))
+        rows[at_corner, :3] = _CORNER
+        return rows
+    phase = times % 10.0
+    ramp_s = 1.0 / _RAMP_SPEED_MPS
+    frac = np.clip(phase / ramp_s, 0, 1) - np.clip((phase - 5.0) / ramp_s, 0, 1)
+    moving = np.where((phase < ramp_s), 1.0, np.where((phase >= 5.0) & (phase < 5.0 + ramp_s), -1.0, 0.0))
+    return np.hstack([frac[:, None] * _CORNER, (moving * _RAMP_SPEED_MPS)[:, None] * _CORNER])
+
+
+def closed_loop_times(tuning: Tuning, name: str, steps: int, seed: int = 0, scenario: str = "step") -> dict:
     """Time ``steps`` closed-loop controller steps; returns the figures of one configuration."""
     controller = make_controller(name, tuning)
     plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
     rng = np.random.default_rng(seed)
-    period = int(round(5.0 / tuning.control_dt_s))
-    goals = (np.zeros(6), np.array([1.0, 1.0, -1.0, 0.0, 0.0, 0.0]))
+    preview_s = np.arange(tuning.horizon_steps + 1) * tuning.ts_s
     x, u = np.zeros(6), np.zeros(3)
     times, iterations, fallbacks, statuses = [], [], 0, {}
     for k in range(steps):
-        reference = goals[(k // period) % 2]
+        reference = bench_reference(scenario, k * tuning.control_dt_s, preview_s)
         t0 = time.perf_counter()
         out = controller.step(x, reference, u)
         times.append(time.perf_counter() - t0)
@@ -137,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tuning", default="default", help="profile name or TOML file (default: default)")
     parser.add_argument("--steps", type=int, default=2000, help="closed-loop steps per configuration (default 2000)")
     parser.add_argument("--horizons", default=",".join(map(str, HORIZONS)), help="comma-separated N values")
+    parser.add_argument("--scenarios", default=",".join(SCENARIOS),
+                        help="reference scenarios: step (the paper's 1 m step every 5 s), ramp (1 m/s ramps)")
     parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     parser.add_argument("--paper", action="store_true",
                         help="instead: the paper's manoeuvre per controller and wind (rise, overshoot, offset)")
@@ -150,36 +174,41 @@ def main(argv: list[str] | None = None) -> int:
                 json.dump({"tuning": args.tuning, "seconds": args.seconds, "paper": rows}, fh, indent=2)
         return 0
     horizons = [int(v) for v in args.horizons.split(",")]
+    scenarios = args.scenarios.split(",")
     results = []
     print(f"companion bench: {args.steps} closed-loop steps per row, control_dt_s={base.control_dt_s}, "
           f"ts_s={base.ts_s}, eps_abs={base.osqp_eps_abs}, python {platform.python_version()}")
-    print(f"{'configuration':24s} {'N':>4s} {'vars':>5s} {'rows':>5s} {'facets':>6s} {'p50 ms':>8s} "
+    print(f"{'scenario':8s} {'configuration':24s} {'N':>4s} {'vars':>5s} {'rows':>5s} {'facets':>6s} {'p50 ms':>8s} "
           f"{'p99 ms':>8s} {'max ms':>8s} {'iter p50':>8s} {'iter p99':>8s} {'fallback':>8s}")
-    for label, name, terminal in CONFIGS:
-        for n in horizons:
-            tuning = dataclasses.replace(base, horizon_steps=n, terminal_set=terminal)
-            try:
-                row = closed_loop_times(tuning, name, args.steps)
-            except TuningError as exc:
-                print(f"{label:24s} {n:4d} skipped: {exc}", flush=True)
-                continue
-            row.update(configuration=label, controller=name, horizon_steps=n, terminal_set=terminal)
-            results.append(row)
-            print(f"{label:24s} {n:4d} {row['variables']:5d} {row['constraints']:5d} "
-                  f"{row['terminal_facets'] or 0:6d} {row['p50_ms']:8.3f} {row['p99_ms']:8.3f} "
-                  f"{row['max_ms']:8.3f} {row['iter_p50']:8.0f} {row['iter_p99']:8.0f} {row['fallbacks']:8d}",
-                  flush=True)
+    for scenario, (label, name, terminal), n in itertools.product(scenarios, CONFIGS, horizons):
+        tuning = dataclasses.replace(base, horizon_steps=n, terminal_set=terminal)
+        try:
+            row = closed_loop_times(tuning, name, args.steps, scenario=scenario)
+        except TuningError as exc:
+            print(f"{scenario:8s} {label:24s} {n:4d} skipped: {exc}", flush=True)
+            continue
+        row.update(scenario=scenario, configuration=label, controller=name, horizon_steps=n,
+                   terminal_set=terminal)
+        results.append(row)
+        print(f"{scenario:8s} {label:24s} {n:4d} {row['variables']:5d} {row['constraints']:5d} "
+              f"{row['terminal_facets'] or 0:6d} {row['p50_ms']:8.3f} {row['p99_ms']:8.3f} "
+              f"{row['max_ms']:8.3f} {row['iter_p50']:8.0f} {row['iter_p99']:8.0f} {row['fallbacks']:8d}",
+              flush=True)
     growth = {}
     if len(horizons) > 1:
         print("growth with N (slope of log p50 vs log N; 1 = linear):")
-        for label, _, _ in CONFIGS:
-            rows = [r for r in results if r["configuration"] == label]
+        for scenario, (label, _, _) in itertools.product(scenarios, CONFIGS):
+            rows = [r for r in results if r["configuration"] == label and r["scenario"] == scenario]
             if len(rows) < 2:
                 continue
-            slope = growth_exponent([r["horizon_steps"] for r in rows], [r["p50_ms"] for r in rows])
+            ns = [r["horizon_steps"] for r in rows]
+            slope50 = growth_exponent(ns, [r["p50_ms"] for r in rows])
+            slope99 = growth_exponent(ns, [r["p99_ms"] for r in rows])
             ratio = rows[-1]["p50_ms"] / rows[0]["p50_ms"]
-            growth[label] = {"p50_slope": slope, "p50_ratio_last_first": ratio}
-            print(f"  {label:24s} slope {slope:.2f}, p50 N={rows[-1]['horizon_steps']} / N={rows[0]['horizon_steps']} = {ratio:.1f}")
+            growth[f"{scenario} {label}"] = {"p50_slope": slope50, "p99_slope": slope99,
+                                              "p50_ratio_last_first": ratio}
+            print(f"  {scenario:8s} {label:24s} slope p50 {slope50:.2f}, p99 {slope99:.2f}; "
+                  f"p50 N={ns[-1]} / N={ns[0]} = {ratio:.1f}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"tuning": args.tuning, "steps": args.steps, "results": results, "growth": growth,

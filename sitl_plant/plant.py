@@ -28,6 +28,9 @@ from sitl_plant.vehicle import VehicleParams
 from sitl_plant.wind import WindProcess
 
 _TAKEOFF_BRAKE_MPS2 = 1.0
+MIN_PHYSICS_RATE_HZ = 100.0
+"""Lowest physics (and inner-loop) rate: the default gains place poles at 50 rad/s; a 10° roll
+step overshoots 4 % at 200 Hz, 21 % at 100 Hz and limit-cycles below (sitl_plant.bench)."""
 POSITION_CONTROL_RATE_HZ = 100.0
 """The plant's position controller runs at about this rate (PX4's runs on each local position
 estimate, ~100 Hz); the inner loop runs every physics step."""
@@ -102,8 +105,9 @@ class Plant:
 
     def __init__(self, vehicle: VehicleParams, scenario: Scenario, *, seed: int = 0,
                  physics_rate_hz: float = 500.0, ground_level_m: float = 0.0) -> None:
-        if not (math.isfinite(physics_rate_hz) and physics_rate_hz > 0):
-            raise ValueError(f"physics_rate_hz: must be > 0, got {physics_rate_hz!r}")
+        if not (math.isfinite(physics_rate_hz) and physics_rate_hz >= MIN_PHYSICS_RATE_HZ):
+            raise ValueError(f"physics_rate_hz: must be >= {MIN_PHYSICS_RATE_HZ:g} (the inner "
+                             f"loop runs at it), got {physics_rate_hz!r}")
         if not math.isfinite(ground_level_m):
             raise ValueError(f"ground_level_m: must be finite, got {ground_level_m!r}")
         self.vehicle = vehicle

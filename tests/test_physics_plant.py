@@ -118,6 +118,8 @@ def test_bad_commands_raise():
         plant.advance(math.nan)
     with pytest.raises(ValueError):
         Plant(VEHICLE, Scenario("calm"), physics_rate_hz=0.0)
+    with pytest.raises(ValueError, match="physics_rate_hz"):
+        Plant(VEHICLE, Scenario("calm"), physics_rate_hz=50.0)
 
 
 def test_ground_truth_records_setpoint_wind_and_rotors():

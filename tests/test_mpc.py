@@ -107,13 +107,15 @@ def test_bad_step_arguments_raise():
         make_controller("mpc2", Tuning())
 
 
-CONTROLLERS = {name: make_controller(name, Tuning()) for name in ("mpc", "mpc-offset-free", "lqr", "pid")}
-finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+@pytest.fixture(scope="module")
+def controllers(_cache):
+    return {name: make_controller(name, Tuning()) for name in ("mpc", "mpc-offset-free", "lqr", "pid")}
+
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
-    name=st.sampled_from(sorted(CONTROLLERS)),
+    name=st.sampled_from(["mpc", "mpc-offset-free", "lqr", "pid"]),
     pos=st.lists(st.floats(-2000, 2000), min_size=3, max_size=3),
     vel=st.lists(st.floats(-30, 30), min_size=3, max_size=3),
     ref=st.lists(st.lists(st.floats(-1500, 1500), min_size=6, max_size=6), min_size=1, max_size=30),
@@ -121,9 +123,10 @@ finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
     dc_prev=st.floats(-100, 100),
     repeats=st.integers(1, 3),
 )
-def test_every_output_is_finite_and_inside_the_input_bounds(name, pos, vel, ref, u_prev, dc_prev, repeats):
+def test_every_output_is_finite_and_inside_the_input_bounds(controllers, name, pos, vel, ref, u_prev, dc_prev,
+                                                           repeats):
     t = Tuning()
-    controller = CONTROLLERS[name]
+    controller = controllers[name]
     x = np.array(pos + vel)
     u = np.array(u_prev[:2] + [dc_prev])
     for _ in range(repeats):

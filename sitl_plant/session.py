@@ -83,6 +83,7 @@ OFFBOARD_LOSS_ACTIONS = {
 ACTION_TERMINATE = 6
 ACTION_DISARM = 7
 
+MAX_CATCH_UP_S = 0.25        # a timer later than this skips missed stream slots instead
 SUPERVISION_PERIOD_S = 0.02   # commander-style checks (take-off done, landed, disarm) at 50 Hz
 TAKEOFF_DONE_MARGIN_M = 0.2   # take-off is complete within this of the target height
 RTL_ARRIVAL_RADIUS_M = 0.5    # RTL starts to land within this of home (horizontally)
@@ -314,14 +315,38 @@ class PlantSession:
         self._supervise(now)
 
     def handle_timer(self, now: float) -> None:
-        """Run what is due at sim time ``now``: physics, checks, telemetry."""
+        """Run what is due up to sim time ``now``: physics, checks, telemetry.
+
+        Deadlines that passed since the last call are run in time order, each with the state at
+        its own time, so a late call (an event loop wakes with millisecond granularity, which
+        at 10x is 10 ms of flight) still streams at the configured rates. A call more than
+        MAX_CATCH_UP_S late skips the missed deadlines instead, as an overloaded PX4 would.
+        """
+        if now - self._earliest_deadline() > MAX_CATCH_UP_S:
+            self._run_deadline(now)
+            return
+        while True:
+            t = self._earliest_deadline()
+            if t > now:
+                break
+            self._run_deadline(t)
         self._advance(now)
-        if now >= self._next_supervision_s:
-            self._next_supervision_s = now + SUPERVISION_PERIOD_S
         self._supervise(now)
+
+    def _earliest_deadline(self) -> float:
+        timer = self._next_supervision_s
+        for state in self._links.values():
+            timer = min(timer, state.schedule.next_due_s())
+        return timer
+
+    def _run_deadline(self, t: float) -> None:
+        self._advance(t)
+        if t >= self._next_supervision_s:
+            self._next_supervision_s = t + SUPERVISION_PERIOD_S
+        self._supervise(t)
         snapshot = None
         for state in self._links.values():
-            due = state.schedule.due(now)
+            due = state.schedule.due(t)
             if not due:
                 continue
             if snapshot is None:
@@ -331,9 +356,7 @@ class PlantSession:
 
     def get_timer(self) -> float:
         """Sim time at which :meth:`handle_timer` must run next."""
-        timer = self._next_supervision_s
-        for state in self._links.values():
-            timer = min(timer, state.schedule.next_due_s())
+        timer = self._earliest_deadline()
         if self.armed and self.mode is FlightMode.OFFBOARD and self._signal_last_s is not None:
             timer = min(timer, self._signal_last_s + self._loss_timeout_s + 1e-6)
         return timer

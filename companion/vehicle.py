@@ -239,10 +239,12 @@ class VehicleLink:
         self.param = ParamAsync(system)
         self.gate = SetpointGate(self.offboard)
         self._start_telemetry_tasks()
-        # LOCAL_POSITION_NED up (PX4 default 30 Hz), ATTITUDE_QUATERNION down (only logged):
-        # every message we subscribe to crosses into Python.
-        for set_rate, hz in ((self.telemetry.set_rate_position_velocity_ned, self.position_rate_hz),
-                             (self.telemetry.set_rate_attitude_quaternion, 10.0)):
+        # LOCAL_POSITION_NED up (PX4 default 30 Hz); ATTITUDE (100 Hz) and ATTITUDE_QUATERNION
+        # (50 Hz) down: every message we subscribe to crosses into Python, holding the GIL.
+        t = self.telemetry
+        for set_rate, hz in ((t.set_rate_position_velocity_ned, self.position_rate_hz),
+                             (t.set_rate_attitude_euler, 50.0),
+                             (t.set_rate_attitude_quaternion, 10.0)):
             try:
                 await set_rate(hz)
             except Exception:

@@ -18,20 +18,24 @@ from typing import Any, Awaitable, Callable
 import numpy as np
 import pytest
 
-SPEED = 4.0
+SPEED = 2.0
 """Plant speed factor for the end-to-end tests."""
 
 
 def fast_config(**sections: dict[str, Any]):
     """The default app config with test-friendly waits, plus per-test `section={key: value}`."""
+    import tomllib
+    from importlib import resources
+
     from companion.config import config_from_dict
 
-    doc: dict[str, dict[str, Any]] = {
-        "link": {"autopilot_timeout_s": 10.0},
+    doc = tomllib.loads((resources.files("companion") / "configs" / "default.toml").read_text())
+    overrides: dict[str, dict[str, Any]] = {
         "flight": {"start_settle_s": 0.5},
         "safety": {"hold_before_land_s": 1.0, "reattach_timeout_s": 10.0},
+        **sections,
     }
-    for name, values in sections.items():
+    for name, values in overrides.items():
         doc.setdefault(name, {}).update(values)
     return config_from_dict(doc, "test config")
 
@@ -91,12 +95,17 @@ async def fly_on_plant(tmp_path: Path, *, scenario: str = "calm", mission: str =
         if side is not None:
             side_task = asyncio.create_task(side(plant, ui))
             done, _ = await asyncio.wait({fly_task, side_task},
-                                         return_when=asyncio.FIRST_EXCEPTION)
-            if side_task in done and side_task.exception() is not None:
+                                         return_when=asyncio.FIRST_COMPLETED)
+            if side_task not in done:       # the flight ended before the test could act
+                side_task.cancel()
+                await asyncio.gather(side_task, return_exceptions=True)
+                summary = fly_task.result()
+                raise AssertionError(f"flight ended early: {summary.outcome}; {summary.events}")
+            if side_task.exception() is not None:
                 fly_task.cancel()
                 await asyncio.gather(fly_task, return_exceptions=True)
                 raise side_task.exception()
-            side_result = await side_task
+            side_result = side_task.result()
         summary = await asyncio.wait_for(fly_task, 120.0)
     return summary, plant, side_result
 
@@ -161,3 +170,58 @@ class UdpSniffer:
 @pytest.fixture
 def flight_dir(tmp_path: Path) -> Path:
     return tmp_path
+
+
+class GroundStation:
+    """A minimal pymavlink ground station on the plant's GCS link (generated codec, no mavutil):
+    listens where the plant sends its GCS link, answers from there."""
+
+    def __init__(self, port: int) -> None:
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self.mavlink = mavlink
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.mav.robust_parsing = True
+        self.vehicle: tuple[str, int] | None = None
+        self.acks: list[tuple[int, int]] = []
+
+    def _pump(self, duration_s: float) -> None:
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            try:
+                data, addr = self.sock.recvfrom(4096)
+            except socket.timeout:
+                continue
+            self.vehicle = addr
+            for msg in self.mav.parse_buffer(data) or []:
+                if msg.get_type() == "COMMAND_ACK":
+                    self.acks.append((msg.command, msg.result))
+
+    def _send(self, msg: Any) -> None:
+        assert self.vehicle is not None
+        self.sock.sendto(msg.pack(self.mav), self.vehicle)
+
+    def set_mode(self, main_mode: int, sub_mode: int = 0, timeout_s: float = 3.0) -> int:
+        """DO_SET_MODE (PX4 custom mode); returns the final COMMAND_ACK result."""
+        m = self.mavlink
+        deadline = time.monotonic() + timeout_s
+        while self.vehicle is None and time.monotonic() < deadline:
+            self._pump(0.05)
+        self._send(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0,
+                                               m.MAV_STATE_ACTIVE, 3))
+        self._send(m.MAVLink_command_long_message(
+            1, 1, m.MAV_CMD_DO_SET_MODE, 0, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main_mode,
+            sub_mode, 0, 0, 0, 0))
+        self._pump(0.5)
+        results = [r for c, r in self.acks if c == m.MAV_CMD_DO_SET_MODE]
+        assert results, "no COMMAND_ACK for DO_SET_MODE"
+        return results[-1]
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND, PX4_SUB_AUTO_LOITER = 4, 6, 3

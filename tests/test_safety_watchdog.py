@@ -30,6 +30,7 @@ def test_check_is_a_function_of_time():
     wd.feed()
     now[0] = 0.85
     assert wd.check(0.85) is None
+    now[0] = 0.95
     assert "no fresh controller output" in wd.check(0.95)
     wd.feed()
     now[0] = 1.1                                       # telemetry silent since t=0

@@ -1,0 +1,141 @@
+"""Safety behaviour over the real link (real MAVSDK, real plant server, 127.0.0.1):
+yield to a ground station, watchdog on a frozen loop, vehicle vanishing, geofence."""
+
+import asyncio
+import time
+
+import numpy as np
+
+from companion.flight import FlightOptions, fly
+from companion.logs import read_flight_log
+from companion.mission import load_mission
+from companion.plant_process import PlantProcess
+from conftest import (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND, SPEED, GroundStation, RecordingUI,
+                      UdpSniffer, fast_config, fly_on_plant, modes_after, read_truth)
+
+SET_ATTITUDE_TARGET = 82
+
+
+def _first(truth, mask):
+    idx = np.flatnonzero(mask)
+    assert idx.size, "expected condition never happened in the ground truth"
+    return int(idx[0])
+
+
+def test_ground_station_mode_switch_makes_the_companion_yield(tmp_path):
+    async def side(plant, ui):
+        await ui.when(lambda s: s.phase == "mission" and s.mission_t_s > 1.0)
+        gcs = GroundStation(plant.gcs_port)
+        try:
+            result = await asyncio.to_thread(gcs.set_mode, PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND)
+        finally:
+            gcs.close()
+        return result
+
+    summary, plant, ack = asyncio.run(fly_on_plant(tmp_path, mission="hover", side=side))
+    assert ack == 0                                            # MAV_RESULT_ACCEPTED
+    assert summary.outcome == "yielded: mode switched to AUTO.LAND by another client"
+    assert any("stopped commanding, yielding" in e for e in summary.events)
+    truth = read_truth(plant.log_path)
+    i = _first(truth, truth["mode"] == "AUTO.LAND")
+    t_switch = truth["t_s"][i]
+    # The companion did not fight: LAND until touchdown, never OFFBOARD again ...
+    assert modes_after(truth, t_switch)[0] == "AUTO.LAND"
+    assert "OFFBOARD" not in modes_after(truth, t_switch)
+    # ... and stopped sending within a heartbeat period plus margin (1 Hz vehicle time).
+    late = truth["sp_rx_count"][truth["t_s"] > t_switch + 1.6]
+    assert late.size and np.all(late == late[0])
+    assert truth["landed"][-1] == 1 and truth["armed"][-1] == 0 and summary.landed
+
+
+def test_frozen_control_loop_trips_the_watchdog_and_the_plant_holds(tmp_path):
+    ui = RecordingUI()
+    frozen = {}
+
+    def freeze(status):     # a UI that hangs the event loop (and so the control loop) once
+        if status.phase == "mission" and status.mission_t_s > 1.0 and not frozen:
+            frozen["wall"] = time.monotonic()
+            time.sleep(2.0)                                    # = 4 s of vehicle time
+
+    ui.hook = freeze
+    summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, mission="hover", ui=ui))
+    assert frozen
+    assert summary.outcome.startswith("aborted: watchdog: no fresh controller output")
+    truth = read_truth(plant.log_path)
+    flight = read_flight_log(summary.log_path)
+    offboard = _first(truth, truth["mode"] == "OFFBOARD")
+    i = offboard + _first(truth, truth["mode"][offboard:] == "AUTO.LOITER")
+    t_hold = truth["t_s"][i]
+    sent = (flight["sent"] == 1) & (flight["vehicle_time_s"] < t_hold)
+    t_fresh = flight["vehicle_time_s"][sent][-1]          # the last fresh controller output
+    # While the loop was frozen MAVSDK kept re-sending that setpoint on its own (stale) ...
+    during = (truth["t_s"] > t_fresh + 0.1) & (truth["t_s"] < t_hold)
+    assert np.any(np.diff(truth["sp_rx_count"][during]) > 0)
+    # ... until the watchdog (0.5 s) stopped it: not PX4's offboard-loss failsafe (1 s).
+    assert 0.45 < t_hold - t_fresh < 0.95, (t_hold, t_fresh)
+    assert truth["failsafe"][i] == 0
+    # No stale setpoint after the stop, the vehicle held its position, then landed.
+    after = truth["t_s"] >= t_hold
+    assert np.all(truth["sp_rx_count"][after] == truth["sp_rx_count"][i])
+    hold = after & (truth["t_s"] < t_hold + 3.0)
+    assert np.ptp(truth["pos_d_m"][hold]) < 0.3
+    assert modes_after(truth, t_hold)[:2] == ["AUTO.LOITER", "AUTO.LAND"]
+    assert truth["landed"][-1] == 1 and truth["armed"][-1] == 0
+
+
+def test_vehicle_vanishing_stops_the_stream_and_the_companion_reattaches(tmp_path):
+    async def run():
+        config = fast_config(safety={"reattach_timeout_s": 20.0})
+        ui = RecordingUI()
+        plant = PlantProcess(speed_factor=SPEED, log_path=tmp_path / "plant.csv")
+        await plant.start()
+        second = None
+        try:
+            options = FlightOptions(connect_url=plant.connect_url, mission=load_mission("hover"),
+                                    log_path=tmp_path / "flight.csv", config=config,
+                                    tuning=config.tuning)
+            flight = asyncio.create_task(fly(options, ui=ui))
+            await ui.when(lambda s: s.phase == "mission" and s.mission_t_s > 1.0)
+            plant.kill()
+            await plant.stop()
+            # Listen where the companion's setpoints go (the dead plant's port).
+            sniffer = UdpSniffer(plant.plant_offboard_port)
+            try:
+                await ui.when(lambda s: any("telemetry lost" in e for e in ui.events), 10.0)
+                reported = time.monotonic()
+                await asyncio.sleep(1.0)
+                before = sniffer.count(SET_ATTITUDE_TARGET)
+                after = sniffer.count(SET_ATTITUDE_TARGET, after_s=reported + 0.05)
+            finally:
+                sniffer.close()
+            # The vehicle comes back on the same ports (a restarted simulator).
+            second = PlantProcess(speed_factor=SPEED, log_path=tmp_path / "plant2.csv",
+                                  offboard_port=plant.offboard_port,
+                                  plant_offboard_port=plant.plant_offboard_port)
+            await second.start()
+            summary = await asyncio.wait_for(flight, 60.0)
+            return summary, before, after, ui
+        finally:
+            await plant.stop()
+            if second is not None:
+                await second.stop()
+
+    summary, before, after, ui = asyncio.run(run())
+    assert before > 0          # MAVSDK kept re-sending to the dead vehicle until we stopped it
+    assert after == 0          # ... and nothing after the loss was reported
+    assert summary.outcome.startswith("aborted: telemetry lost")
+    assert summary.outcome.endswith("vehicle returned")
+    assert any("link: vehicle back" in e for e in summary.events)
+    assert summary.landed      # the restarted vehicle is on the ground
+
+
+def test_leaving_the_geofence_aborts_to_hold(tmp_path):
+    config = fast_config(geofence={"down_m": [-1.2, 1.0]})
+    summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, mission="hover", config=config))
+    assert summary.outcome == "aborted: geofence breach"
+    truth = read_truth(plant.log_path)
+    offboard = _first(truth, truth["mode"] == "OFFBOARD")
+    t_off = truth["t_s"][offboard]
+    assert modes_after(truth, t_off)[:3] == ["OFFBOARD", "AUTO.LOITER", "AUTO.LAND"]
+    assert -truth["pos_d_m"].min() < 1.8          # stopped well below the 2 m start
+    assert truth["landed"][-1] == 1 and truth["armed"][-1] == 0

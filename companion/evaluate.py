@@ -170,7 +170,7 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
 
     Keys: per-axis ``<figure>.<n|e|d>`` for rise_time_s, overshoot_m, overshoot_pct,
     settling_2pct_s, settling_5cm_s, ss_error_m, rms_m, hold_rms_m, max_abs_m; 3-D figures
-    rms_3d_m, hold_rms_3d_m, max_3d_m, hold_max_3d_m, ss_error_3d_m; max_tilt_deg (mission),
+    rms_3d_m, hold_rms_3d_m, max_3d_m, hold_max_3d_m, hold_std_3d_m, ss_error_3d_m; max_tilt_deg (mission),
     max_tilt_flight_deg (takeoff to landing), final_tilt_deg,
     tilt_violation_s, vel_violation_s.<axis>; loop figures loop_rate_hz, solve_ms_p50/p99/max,
     state_age_ms_p50/p99, missed_deadlines, fallbacks; link figures sp_interval_ms_p50/p99,
@@ -198,7 +198,7 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
         out[f"hold_rms_m.{a.axis}"] = a.hold_rms_m
         out[f"max_abs_m.{a.axis}"] = a.max_abs_m
     out.update(rms_3d_m=fm.rms_3d_m, hold_rms_3d_m=fm.hold_rms_3d_m, max_3d_m=fm.max_3d_m,
-               hold_max_3d_m=fm.hold_max_3d_m,
+               hold_max_3d_m=fm.hold_max_3d_m, hold_std_3d_m=fm.hold_std_3d_m,
                ss_error_3d_m=fm.steady_state_error_3d_m, max_tilt_deg=fm.max_tilt_deg,
                max_tilt_flight_deg=fm.max_tilt_flight_deg,
                tilt_violation_s=fm.tilt_violation_s, mission_s=fm.mission_s)

@@ -25,6 +25,7 @@ Conventions
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -462,6 +463,9 @@ class AxisMetrics:
     max_abs_m: float
     hold_rms_m: float
     """RMS over the mission rows at least ``transient_s`` after their segment began."""
+    hold_std_m: float
+    """Standard deviation of the error over the same rows: the motion about a steady offset
+    (near 0 for a loop that settled in steady wind, large for one that oscillates)."""
 
 
 @dataclass(frozen=True)
@@ -477,6 +481,8 @@ class FlightMetrics:
     hold_rms_3d_m: float
     hold_max_3d_m: float
     """Largest 3-D error over the hold rows (past each segment's first ``transient_s``)."""
+    hold_std_3d_m: float
+    """sqrt of the summed per-axis variances of the error over the hold rows."""
     steady_state_error_3d_m: float
     """Norm of the per-axis steady-state errors."""
     max_tilt_deg: float
@@ -566,7 +572,8 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
             overshoot_pct=_worst([r.overshoot_pct for r in responses]),
             settling_time_s=_worst([r.settling_time_s for r in responses]),
             steady_state_error_m=sse, rms_m=stats.rms, max_abs_m=stats.max_abs,
-            hold_rms_m=hold_stats.rms))
+            hold_rms_m=hold_stats.rms,
+            hold_std_m=float(math.sqrt(max(hold_stats.rms**2 - hold_stats.mean**2, 0.0)))))
 
     norm = np.linalg.norm(err, axis=1)
     controlled = np.isin(ph, list(CONTROLLED_PHASES))
@@ -580,6 +587,7 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
         max_3d_m=error_stats(tm, norm).max_abs,
         hold_rms_3d_m=error_stats(tm[hold], norm[hold]).rms,
         hold_max_3d_m=error_stats(tm[hold], norm[hold]).max_abs,
+        hold_std_3d_m=float(math.sqrt(sum(a.hold_std_m**2 for a in axes))),
         steady_state_error_3d_m=float(np.linalg.norm([a.steady_state_error_m for a in axes])),
         max_tilt_deg=_max_deg(tilt_rad(roll[mission], pitch[mission])),
         max_tilt_flight_deg=_max_deg(tilt),

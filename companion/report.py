@@ -264,7 +264,7 @@ def _case_command(run: EvaluationRun, case: str, controllers: Sequence[str]) -> 
 
 def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
     """The whole results.md."""
-    from companion.evaluate import CASES, CONTROLLERS
+    from companion.evaluate import CASES
     agg = aggregate(run)
     main = _main_results(run)
     failed = [r for r in run.results if not r.ok or r.outcome != "landed"]
@@ -352,14 +352,18 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
                        key=lambda x: -1 if math.isnan(x) else x)
             ratio = _median(agg, case, ctl, key) / pid if math.isfinite(pid) else float("nan")
             vel = sum(_median(agg, case, ctl, f"vel_violation_s.{a}") for a in "ned")
-            rows.append((ctl, _num(rise), s("overshoot_m.n", scale=100, digits=1),
+            outcomes = sorted({r.outcome for r in main if r.spec.case == case
+                               and r.spec.controller == ctl})
+            rows.append((ctl, "; ".join(outcomes), _num(rise),
+                         s("overshoot_m.n", scale=100, digits=1),
                          s("ss_error_3d_m", scale=100, digits=2),
                          s("rms_3d_m", scale=100, digits=1), s("hold_rms_3d_m", scale=100,
                                                                digits=1),
                          s("hold_max_3d_m", scale=100, digits=1),
                          s("max_tilt_deg", digits=1), s("max_tilt_flight_deg", digits=1),
                          _num(vel, 2), s("tilt_violation_s"), _num(ratio)))
-        lines += _table(("controller", "worst rise [s]", "overshoot n [cm]", "ss error [cm]",
+        lines += _table(("controller", "outcome", "worst rise [s]", "overshoot n [cm]",
+                         "ss error [cm]",
                          "RMS [cm]", "hold RMS [cm]", "hold max [cm]", "max tilt mission [deg]",
                          "max tilt flight [deg]",
                          "time over 2 m/s [s]", "time over 30° [s]",
@@ -374,10 +378,11 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
         rows = []
         for row in oc["rows"]:
             ss = row["ss_error_3d_m"]
-            rows.append((row["case"], *(_cm(ss.get(c, math.nan), 2) for c in CONTROLLERS),
+            rows.append((row["case"], *(_cm(ss.get(c, math.nan), 2) for c in run.controllers),
                          _yes(row["met"])))
-        lines += _table(("case", *(f"{c} ss error [cm]" for c in CONTROLLERS), "claim"), rows)
-        lines += [_offset_explanation(oc), ""]
+        lines += _table(("case", *(f"{c} ss error [cm]" for c in run.controllers), "claim"),
+                        rows)
+        lines += [_offset_explanation(run, agg, oc), ""]
     dr = dryden_ratios(agg)
     lines += ["## Dryden turbulence: RMS relative to pid", "",
               f"Goal: {dr['goal']}. Result: {_yes(dr['met'])}." if dr["rows"] else
@@ -387,11 +392,11 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
         for row in dr["rows"]:
             rows.append((row["case"], row["figure"].replace("_3d_m", " 3-D"),
                          *(_num(row["ratio_to_pid"].get(c, math.nan)) +
-                           f" ({_cm(row['rms_m'].get(c, math.nan))} cm)" for c in CONTROLLERS),
+                           f" ({_cm(row['rms_m'].get(c, math.nan))} cm)" for c in run.controllers),
                          _yes(row["offset_free_met"])))
-        lines += _table(("case", "figure", *(f"{c} / pid" for c in CONTROLLERS),
+        lines += _table(("case", "figure", *(f"{c} / pid" for c in run.controllers),
                          "offset-free ≤ 0.5"), rows)
-        lines += [_dryden_explanation(dr), ""]
+        lines += [_dryden_explanation(run, agg, dr), ""]
 
     # Timing.
     lines += ["## Timing", "",
@@ -473,7 +478,25 @@ def _timing_groups(run: EvaluationRun):
             yield f"{ctl} (speed factor 1)", rs
 
 
-def _offset_explanation(oc: dict) -> str:
+SETTLED_HOLD_STD_M = 0.02
+"""A controller whose error moves more than this (2 cm std over the hold) about its mean in
+steady wind has not reached a steady state."""
+
+
+def _why_not_settled(run: EvaluationRun, agg, case: str, ctl: str) -> str:
+    outcomes = sorted({r.outcome for r in _main_results(run)
+                       if r.spec.case == case and r.spec.controller == ctl})
+    hold = _median(agg, case, ctl, "hold_std_3d_m")
+    if outcomes and outcomes != ["landed"]:
+        return f"{ctl} did not complete the flight ({'; '.join(outcomes)})"
+    if math.isfinite(hold) and hold > SETTLED_HOLD_STD_M:
+        return (f"{ctl} never reached a steady state (error σ {_cm(hold)} cm over the hold, max tilt "
+                f"{_num(_median(agg, case, ctl, 'max_tilt_deg'), 1)}°): its closed loop "
+                f"oscillates on this plant")
+    return ""
+
+
+def _offset_explanation(run: EvaluationRun, agg, oc: dict) -> str:
     parts = []
     for row in oc["rows"]:
         ss = row["ss_error_3d_m"]
@@ -483,20 +506,29 @@ def _offset_explanation(oc: dict) -> str:
         for ctl, kept in row["others_keep_offset"].items():
             bits.append(f"{ctl} {'keeps' if kept else 'does not keep'} an offset "
                         f"({_cm(ss[ctl], 2)} cm)")
+        reasons = [w for c in ss if (w := _why_not_settled(run, agg, row["case"], c))]
+        if reasons:
+            bits.append("why: " + "; ".join(reasons))
         parts.append("; ".join(bits) + ".")
     why = (" Plain MPC and LQR regulate to the reference with no model of the wind, so a "
            "constant force is balanced only by a standing position error; the offset-free "
            "observer estimates the acceleration disturbance and shifts the steady-state target "
-           "to cancel it.")
+           "to cancel it — when the loop settles.")
     return " ".join(parts) + why
 
 
-def _dryden_explanation(dr: dict) -> str:
+def _dryden_explanation(run: EvaluationRun, agg, dr: dict) -> str:
     parts = []
     for row in dr["rows"]:
         r = row["ratio_to_pid"].get("mpc-offset-free", math.nan)
-        parts.append(f"{row['case']}: offset-free MPC at {_num(r)}× pid "
-                     f"({'meets' if row['offset_free_met'] else 'misses'} the 0.5× goal)")
+        text = (f"{row['case']}: offset-free MPC at {_num(r)}× pid "
+                f"({'meets' if row['offset_free_met'] else 'misses'} the 0.5× goal")
+        if not math.isfinite(r):
+            text += ", not flown" if "mpc-offset-free" not in agg.get(row["case"], {}) else ""
+        why = _why_not_settled(run, agg, row["case"], "mpc-offset-free")
+        if not row["offset_free_met"] and why and "oscillates" not in why:
+            text += f"; {why}"
+        parts.append(text + ")")
     return "; ".join(parts) + "."
 
 

@@ -206,6 +206,7 @@ def test_flight_metrics_of_a_synthetic_mission():
     assert n.rms_m == pytest.approx(math.sqrt((tau / 2) / (t[-1] - 0.5)), rel=0.01)
     assert n.max_abs_m == pytest.approx(1.0, abs=1e-6)
     assert n.hold_rms_m < 1e-3
+    assert e.hold_rms_m == pytest.approx(0.004, abs=1e-5) and e.hold_std_m < 1e-4
     assert fm.max_tilt_deg == pytest.approx(33.0, abs=1e-6)
     assert fm.max_tilt_flight_deg == pytest.approx(33.0, abs=1e-6)
     assert fm.tilt_violation_s == pytest.approx(0.6, abs=0.005)
@@ -237,6 +238,20 @@ def test_loop_metrics_reads_flags_and_counts():
     assert m.loop_metrics(t, phase, solve, solve, flags, flags).fallbacks == 3
     flags[5] = 1  # a preflight row: not a controlled step
     assert m.loop_metrics(t, phase, solve, solve, flags, flags).missed_deadlines == 3
+
+
+def test_hold_std_separates_an_offset_from_an_oscillation():
+    t = np.arange(0.0, 20.0, 0.01)
+    ref = np.zeros((t.size, 3))
+    pos = ref.copy()
+    pos[:, 0] = 0.05  # a steady 5 cm offset north
+    pos[:, 1] = 0.2 * np.sin(2 * np.pi * t)  # a 20 cm oscillation east
+    fm = m.flight_metrics(t, pos, np.zeros_like(pos), np.zeros(t.size), np.zeros(t.size), ref,
+                          np.full(t.size, "mission"), np.zeros(t.size))
+    assert fm.axis("n").hold_std_m == pytest.approx(0.0, abs=1e-9)
+    assert fm.axis("n").hold_rms_m == pytest.approx(0.05)
+    assert fm.axis("e").hold_std_m == pytest.approx(0.2 / math.sqrt(2), rel=1e-3)
+    assert fm.hold_std_3d_m == pytest.approx(0.2 / math.sqrt(2), rel=1e-3)
 
 
 def test_a_ramped_reference_is_not_a_step():

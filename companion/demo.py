@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
+import json
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -48,6 +50,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if summary is None:
         return 1
     print_summary(summary)
+    summary_path = args.out / "summary.json"
+    summary_path.write_text(json.dumps(dataclasses.asdict(summary), indent=2, default=str) + "\n")
+    print(f"summary: {summary_path}")
     png = args.out / "flight.png"
     try:
         from companion.plot import plot_flight
@@ -60,8 +65,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 async def _demo(args: argparse.Namespace, options, truth_path: Path):
-    import dataclasses
-
     from companion.plant_process import PlantError, PlantProcess
 
     try:

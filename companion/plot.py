@@ -15,7 +15,6 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +35,7 @@ __all__ = [
     "plot_flight",
     "save_figure",
     "metrics_table",
+    "step_start_s",
     "cases_figure",
     "controllers_figure",
     "main",
@@ -163,68 +163,115 @@ def plot_flight(log_path: str | Path, png_path: str | Path, *,
     return save_figure(flight_figure(flight, truth), png_path)
 
 
-def _mission_view(flight: LogTable, truth: LogTable | None):
-    """(t from mission start, position N/E/up, reference N/E/up, mission mask) of a flight."""
+def step_start_s(flight: LogTable) -> float:
+    """Vehicle time at which the mission's second waypoint became the target (the paper's
+    t = 0: the step); the mission start if the mission has one waypoint."""
+    t = flight["vehicle_time_s"]
+    mission = np.flatnonzero(flight["phase"] == "mission")
+    if mission.size == 0:
+        return mission_start_s(flight)
+    wp = flight["waypoint_index"][mission]
+    later = np.flatnonzero(wp != wp[0])
+    return float(t[mission[later[0]]] if later.size else t[mission[0]])
+
+
+def _origin_s(flight: LogTable, origin: str) -> float:
+    if origin == "mission":
+        return mission_start_s(flight)
+    if origin == "step":
+        return step_start_s(flight)
+    raise ValueError(f"origin must be 'mission' or 'step', got {origin!r}")
+
+
+_ORIGIN_LABEL = {"mission": "time from mission start [s]",
+                 "step": "time from the step [s] (the paper's t = 0)"}
+
+
+def _view(flight: LogTable, t: np.ndarray, origin: str) -> tuple[float, np.ndarray]:
+    """(t0, mask) of the rows to draw: from 0.5 s before the mission to its end."""
+    t0 = _origin_s(flight, origin)
+    tf = flight["vehicle_time_s"]
+    mission = flight["phase"] == "mission"
+    first = float(tf[mission][0]) if mission.any() else float(tf[0])
+    last = float(tf[mission][-1]) if mission.any() else float(tf[-1])
+    return t0, (t >= first - 0.5) & (t <= last)
+
+
+def _mission_view(flight: LogTable, truth: LogTable | None, origin: str = "mission"):
+    """(t from the origin, position N/E/up, reference N/E/up) over the mission."""
     trace = flight_trace(flight, truth)
-    t0 = mission_start_s(flight)
-    t = trace.t_s - t0
-    mission = trace.phase == "mission"
-    end = float(t[mission][-1]) if mission.any() else float(t[-1]) if t.size else 0.0
-    view = (t >= -0.5) & (t <= end)
-    return t[view], (trace.pos_ned_m * _UP)[view], (trace.ref_ned_m * _UP)[view]
+    t0, view = _view(flight, trace.t_s, origin)
+    return (trace.t_s - t0)[view], (trace.pos_ned_m * _UP)[view], (trace.ref_ned_m * _UP)[view]
 
 
-def cases_figure(columns: Sequence[tuple[str, LogTable, LogTable | None]], what: str
-                 ) -> Figure:
+WIND_PANEL = "wind force [N]"
+"""Y label of the disturbance row of the position figure (from the plant's truth)."""
+
+
+def cases_figure(columns: Sequence[tuple[str, LogTable, LogTable | None]], what: str, *,
+                 origin: str = "step") -> Figure:
     """One column per flight (e.g. the paper's three wind cases), Fig. 4 style.
 
-    ``what`` is ``"positions"`` (Fig. 4 A: north, east, up with the reference) or ``"inputs"``
-    (Fig. 4 B: roll, pitch, Δc from the controller). Time from the mission start.
+    ``what`` is ``"positions"`` (Fig. 4 A: north, east, up with the reference, and the wind
+    force the plant applied, from its ground truth) or ``"inputs"`` (Fig. 4 B: roll, pitch, Δc
+    from the controller). Time from ``origin``: ``"step"`` (the paper's t = 0) or
+    ``"mission"``.
     """
     if what not in ("positions", "inputs"):
         raise ValueError(f"what must be 'positions' or 'inputs', got {what!r}")
-    fig = Figure(figsize=(4.0 * max(len(columns), 1), 7.0), layout="constrained")
-    axes = np.atleast_2d(fig.subplots(3, max(len(columns), 1), sharex="col", squeeze=False))
+    with_wind = what == "positions" and all(truth is not None for _, _, truth in columns)
+    rows = 4 if with_wind else 3
+    ncol = max(len(columns), 1)
+    fig = Figure(figsize=(4.0 * ncol, 2.3 * rows + 0.5), layout="constrained")
+    axes = fig.subplots(rows, ncol, sharex="col", squeeze=False)
     for j, (title, flight, truth) in enumerate(columns):
         if what == "positions":
-            t, pos, ref = _mission_view(flight, truth)
+            t, pos, ref = _mission_view(flight, truth, origin)
             for k in range(3):
                 axes[k, j].plot(t, pos[:, k], color="C0", lw=1.3, label="position")
                 axes[k, j].plot(t, ref[:, k], color="k", lw=0.9, ls="--", label="reference")
+            if with_wind:
+                assert truth is not None
+                t0, view = _view(flight, truth["t_s"], origin)
+                for k, (axis, sign) in enumerate(zip(("north", "east", "up"), _UP)):
+                    name = f"wind_force_{AXES[k]}_n"
+                    axes[3, j].plot(truth["t_s"][view] - t0, sign * truth[name][view],
+                                    color=f"C{k + 4}", lw=1.0, label=axis)
         else:
-            t0 = mission_start_s(flight)
-            tf = flight["vehicle_time_s"] - t0
-            mission = flight["phase"] == "mission"
-            end = float(tf[mission][-1]) if mission.any() else float(tf[-1])
-            view = (tf >= -0.5) & (tf <= end)
+            tf = flight["vehicle_time_s"]
+            t0, view = _view(flight, tf, origin)
             values = (np.degrees(flight["u_roll_rad"]), np.degrees(flight["u_pitch_rad"]),
                       flight["u_dc_n"])
             for k in range(3):
-                axes[k, j].plot(tf[view], values[k][view], color=f"C{k + 1}", lw=1.2)
+                axes[k, j].plot(tf[view] - t0, values[k][view], color=f"C{k + 1}", lw=1.2)
         axes[0, j].set_title(title)
-        axes[-1, j].set_xlabel("time from mission start [s]")
+        axes[-1, j].set_xlabel(_ORIGIN_LABEL[origin])
         for ax in axes[:, j]:
             ax.grid(True, lw=0.4, alpha=0.5)
-    labels = POSITION_PANELS if what == "positions" else INPUT_PANELS
+    labels = POSITION_PANELS + ((WIND_PANEL,) if with_wind else ()) if what == "positions" \
+        else INPUT_PANELS
     for k, label in enumerate(labels):
         axes[k, 0].set_ylabel(label)
     if what == "positions" and columns:
         axes[0, 0].legend(loc="best", fontsize=8)
-    fig.suptitle("A. position (plant truth) per wind case" if what == "positions"
+        if with_wind:
+            axes[3, 0].legend(loc="best", fontsize=8)
+    fig.suptitle("A. position (plant truth) and wind per case" if what == "positions"
                  else "B. inputs from the controller per wind case")
     return fig
 
 
 def controllers_figure(runs: Sequence[tuple[str, LogTable, LogTable | None]], *,
-                       quantity: str, title: str) -> Figure:
+                       quantity: str, title: str, origin: str = "mission") -> Figure:
     """Several controllers on one case, overlaid: ``quantity`` ``"position"`` (with the
-    reference) or ``"error"`` (position − reference, north/east/up, cm)."""
+    reference) or ``"error"`` (position − reference, north/east/up, cm). Time from
+    ``origin`` (``"mission"`` start or the ``"step"``)."""
     if quantity not in ("position", "error"):
         raise ValueError(f"quantity must be 'position' or 'error', got {quantity!r}")
     fig = Figure(figsize=(10.0, 7.5), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     for i, (label, flight, truth) in enumerate(runs):
-        t, pos, ref = _mission_view(flight, truth)
+        t, pos, ref = _mission_view(flight, truth, origin)
         for k in range(3):
             if quantity == "position":
                 axes[k].plot(t, pos[:, k], color=f"C{i}", lw=1.1, label=label)
@@ -239,7 +286,7 @@ def controllers_figure(runs: Sequence[tuple[str, LogTable, LogTable | None]], *,
         ax.set_ylabel(name)
         ax.grid(True, lw=0.4, alpha=0.5)
     axes[0].legend(loc="best", fontsize=8, ncol=min(len(runs) + 1, 5))
-    axes[-1].set_xlabel("time from mission start [s]")
+    axes[-1].set_xlabel(_ORIGIN_LABEL[origin])
     fig.suptitle(title)
     return fig
 

@@ -623,11 +623,13 @@ def evaluation_figures(run: EvaluationRun, fig_dir: str | Path) -> list[Path]:
                 if (case, ctl) in flights]
         if len(runs) < 2:
             continue
-        quantity = "position" if CASES[case].kind == "step" else "error"
+        step = CASES[case].kind == "step"
+        quantity = "position" if step else "error"
         title = (f"{case}: {CASES[case].description} — controllers, seed {first} "
                  f"(plant truth)")
-        written.append(save_figure(controllers_figure(runs, quantity=quantity, title=title),
-                                   fig_dir / f"controllers-{case}.png"))
+        fig = controllers_figure(runs, quantity=quantity, title=title,
+                                 origin="step" if step else "mission")
+        written.append(save_figure(fig, fig_dir / f"controllers-{case}.png"))
         cache.clear()
     return written
 

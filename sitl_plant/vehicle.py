@@ -45,7 +45,7 @@ def check_non_negative(name: str, value: float) -> None:
 
 def check_triple(name: str, value: Any, check=check_finite) -> None:
     if not isinstance(value, tuple) or len(value) != 3:
-        raise ConfigError(f"{name}: must be a list of 3 numbers, got {value!r}")
+        raise ConfigError(f"{name}: must be 3 numbers (a TOML list, a Python tuple), got {value!r}")
     for axis, v in zip("xyz", value):
         check(f"{name}[{axis}]", v)
 

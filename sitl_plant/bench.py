@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import statistics
 import sys
@@ -91,8 +92,9 @@ def main(argv: list[str] | None = None) -> int:
 
     steps = round(args.seconds * args.rate_hz)
     results = []
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"sitl-plant bench: {args.seconds:g} s simulated per run at {args.rate_hz:g} Hz, "
-          f"median of {args.repeat}")
+          f"median of {args.repeat}; 1-min load average {load:.2f} on {os.cpu_count()} CPUs")
     print(f"{'mode':<10} {'scenario':<16} {'steps/s':>10} {'x real time':>12}")
     for mode, scenario in CASES:
         walls = [run_case(mode, scenario, args.seconds, args.rate_hz, args.seed)
@@ -117,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         doc = {"command": "sitl-plant bench " + " ".join(argv if argv is not None else
                                                           sys.argv[1:]),
                "python": platform.python_version(), "machine": platform.machine(),
+               "cpus": os.cpu_count(), "load_average_1min": load,
                "results": results, "dryden_process_us_per_step": wind_us,
                "step_responses": steps_response}
         with open(args.json, "w") as f:

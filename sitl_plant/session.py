@@ -724,6 +724,10 @@ class PlantSession:
             result, text = self._takeoff(p[6], relative_alt, now)
         elif command == mavlink.MAV_CMD_NAV_LAND:
             result, text = self._request_mode(FlightMode.AUTO_LAND, now)
+        elif command == mavlink.MAV_CMD_DO_REPOSITION:
+            result, text = self._reposition(p, relative_alt, now)
+        elif command == mavlink.MAV_CMD_DO_FLIGHTTERMINATION:
+            result, text = self._terminate(p[0], now)
         elif command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             result, text = self._request_mode(FlightMode.AUTO_RTL, now)
         elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
@@ -798,6 +802,31 @@ class PlantSession:
             return ACK_ACCEPTED, "Already higher than takeoff altitude"
         self._takeoff_height_m = height
         self._set_mode(FlightMode.AUTO_TAKEOFF, now)
+        return ACK_ACCEPTED, None
+
+    def _reposition(self, p: tuple, relative_alt: bool, now: float) -> tuple[int, str | None]:
+        """DO_REPOSITION: hold at (lat p[4], lon p[5], alt p[6]) in AUTO.LOITER; NaN keeps the
+        current value. Only armed and in the air, as PX4."""
+        if not self.armed or self.plant.landed:
+            return ACK_TEMPORARILY_REJECTED, "Reposition command rejected: not flying"
+        n, e, d = _vec(self.plant.state.pos_ned_m, 3)
+        lat, lon, alt = p[4], p[5], p[6]
+        if (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90.0 and abs(lon) <= 180.0
+                and (lat, lon) != (0.0, 0.0)):
+            n, e = telemetry.lat_lon_to_ned(self.config.home, lat, lon)
+        if math.isfinite(alt):
+            d = -(alt if relative_alt else alt - self.config.home.alt_m)
+        self._hold_point = (n, e, min(d, 0.0))
+        self.failsafe = False
+        self._set_mode(FlightMode.AUTO_LOITER, now)
+        return ACK_ACCEPTED, None
+
+    def _terminate(self, param1: float, now: float) -> tuple[int, str | None]:
+        """DO_FLIGHTTERMINATION: motors off at once, wherever the vehicle is (PX4 terminates)."""
+        if not param1 > 0.5:
+            return ACK_ACCEPTED, None
+        self.failsafe = True
+        self._disarm(now, "Flight termination active", keep_failsafe=True)
         return ACK_ACCEPTED, None
 
     def _request_message(self, msg_id: int, link: _Link, now: float) -> int:

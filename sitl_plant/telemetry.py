@@ -127,6 +127,20 @@ def ned_to_lat_lon(home: Home, north_m: float, east_m: float) -> tuple[float, fl
     return math.degrees(lat), math.degrees(lon)
 
 
+def lat_lon_to_ned(home: Home, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    """North/east offsets (m) of ``lat_deg, lon_deg`` from ``home`` (inverse of ned_to_lat_lon)."""
+    lat0 = math.radians(home.lat_deg)
+    lat = math.radians(lat_deg)
+    dlon = math.radians(lon_deg - home.lon_deg)
+    cos_c = math.sin(lat0) * math.sin(lat) + math.cos(lat0) * math.cos(lat) * math.cos(dlon)
+    cos_c = max(-1.0, min(1.0, cos_c))
+    c = math.acos(cos_c)
+    k = c / math.sin(c) if c > 1e-12 else 1.0
+    north = k * (math.cos(lat0) * math.sin(lat) - math.sin(lat0) * math.cos(lat) * math.cos(dlon))
+    east = k * math.cos(lat) * math.sin(dlon)
+    return north * EARTH_RADIUS_M, east * EARTH_RADIUS_M
+
+
 def _heading_deg(yaw_rad: float) -> float:
     return math.degrees(yaw_rad) % 360.0
 

@@ -191,3 +191,24 @@ def test_command_int_takeoff_uses_relative_altitude_frame():
     assert d.messages("COMMAND_ACK")[-1].result == ACCEPTED
     d.run_until(6.0)
     assert -d.session.plant.state.pos_ned_m[2] == pytest.approx(1.5, abs=0.15)
+
+
+def test_reposition_flies_to_a_global_point_and_termination_stops_the_motors():
+    from sitl_plant.telemetry import Home, lat_lon_to_ned, ned_to_lat_lon
+    home = Home(47.397742, 8.545594, 488.0)
+    lat, lon = ned_to_lat_lon(home, 3.0, -2.0)
+    assert lat_lon_to_ned(home, lat, lon) == pytest.approx((3.0, -2.0), abs=1e-6)
+    d = SessionDriver(make_session())
+    assert d.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, float("nan"), lat, lon, 490.0) == [TEMP_REJECTED]
+    d.arm()
+    d.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, float("nan"))
+    d.run_until(5.0)
+    assert d.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, float("nan"), lat, lon, 490.0) == [ACCEPTED]
+    assert d.session.mode is FlightMode.AUTO_LOITER
+    d.run_until(18.0)
+    n, e, down = d.session.plant.state.pos_ned_m
+    assert (n, e, -down) == pytest.approx((3.0, -2.0, 2.0), abs=0.15)
+    assert d.command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 1) == [ACCEPTED]
+    assert not d.session.armed and d.session.failsafe
+    d.run_until(20.0)
+    assert d.session.plant.landed  # fell: termination means motors off

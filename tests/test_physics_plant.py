@@ -241,3 +241,16 @@ def test_euler_attitude_command_matches_the_quaternion_one():
     assert a.advance(0.5)[-1] == b.advance(0.5)[-1]
     with pytest.raises(ValueError):
         a.command_attitude_euler(math.nan, 0.0, 0.0, 0.5)
+
+
+def test_position_hold_survives_the_strongest_bundled_turbulence():
+    plant = Plant(VEHICLE, load_scenario("dryden-moderate"), seed=1)
+    plant.place((0, 0, -5.0))
+    plant.hold_position()
+    truth = plant.advance(30.0)
+    error = [math.dist(t.pos_ned_m, (0, 0, -5.0)) for t in truth]
+    tilt = [math.degrees(math.acos(1 - 2 * (t.q_ned_frd[1] ** 2 + t.q_ned_frd[2] ** 2)))
+            for t in truth]
+    assert max(error) < 2.5 and np.mean(error[5000:]) < 1.0
+    assert max(tilt) <= VEHICLE.position_control.tilt_max_deg + 2.0
+    assert not any(t.landed for t in truth)

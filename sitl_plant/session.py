@@ -455,6 +455,7 @@ class PlantSession:
             battery_consumed_mah=self._battery_consumed_mah,
             battery_remaining_pct=remaining,
             home=self.config.home,
+            prearm_ok=self.armed or self._prearm_failure(self._now) is None,
             gravity_mps2=self.vehicle.gravity_mps2,
             unix_time_at_boot_s=self.config.unix_time_at_boot_s,
         )
@@ -580,14 +581,20 @@ class PlantSession:
         """Armed on the ground: level, motors at zero collective (PX4 spins at idle)."""
         self.plant.command_attitude(quat_from_yaw(yaw_rad), 0.0)
 
+    def _prearm_failure(self, now: float) -> tuple[int, str] | None:
+        """Why arming would be refused now (result, text), or None if it would pass."""
+        if self.mode is FlightMode.OFFBOARD and not self.offboard_signal_ok(now):
+            return ACK_TEMPORARILY_REJECTED, "Arming denied: no offboard setpoint stream"
+        if not self.plant.landed:
+            return ACK_DENIED, "Arming denied: vehicle not landed"
+        return None
+
     def _arm(self, now: float, forced: bool) -> tuple[int, str | None]:
         if self.armed:
             return ACK_ACCEPTED, None
-        if not forced:
-            if self.mode is FlightMode.OFFBOARD and not self.offboard_signal_ok(now):
-                return ACK_TEMPORARILY_REJECTED, "Arming denied: no offboard setpoint stream"
-            if not self.plant.landed:
-                return ACK_DENIED, "Arming denied: vehicle not landed"
+        failure = None if forced else self._prearm_failure(now)
+        if failure is not None:
+            return failure
         self.armed = True
         self.failsafe = False
         self._armed_at_s = now

@@ -91,6 +91,8 @@ class Snapshot:
     battery_consumed_mah: float
     battery_remaining_pct: int
     home: Home
+    prearm_ok: bool
+    """Arming would pass its checks now (SYS_STATUS pre-arm health bit)."""
     gravity_mps2: float
     unix_time_at_boot_s: float
     """Wall-clock epoch of sim time 0 for SYSTEM_TIME (0 = unknown)."""
@@ -188,8 +190,9 @@ def home_position(s: Snapshot):
 
 
 def sys_status(s: Snapshot):
+    health = SENSORS_PRESENT if s.prearm_ok else SENSORS_PRESENT & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
     return mavlink.MAVLink_sys_status_message(
-        SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_PRESENT, 250,
+        SENSORS_PRESENT, SENSORS_PRESENT, health, 250,
         int(round(s.battery_voltage_v * 1000.0)), int(round(s.battery_current_a * 100.0)),
         s.battery_remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 

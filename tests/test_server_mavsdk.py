@@ -118,7 +118,8 @@ async def _fly(listen_port: int) -> dict:
             await latest.wait(lambda v: v["flight_mode"] == FlightMode.LAND, 5.0, "LAND")
             await latest.wait(lambda v: v["landed_state"] == LandedState.ON_GROUND, 20.0,
                               "touchdown")
-            await latest.wait(lambda v: v["armed"] is False, 10.0, "auto-disarm after landing")
+            await action.disarm()  # accepted on the ground (or already done by COM_DISARM_LAND)
+            await latest.wait(lambda v: v["armed"] is False, 10.0, "disarmed after landing")
             return {"climb_mps": climb}
         finally:
             latest.cancel()

@@ -212,3 +212,16 @@ def test_reposition_flies_to_a_global_point_and_termination_stops_the_motors():
     assert not d.session.armed and d.session.failsafe
     d.run_until(20.0)
     assert d.session.plant.landed  # fell: termination means motors off
+
+
+def test_sys_status_prearm_bit_follows_the_arming_checks():
+    prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    d = SessionDriver(make_session())
+    d.run_until(0.5)
+    assert d.messages("SYS_STATUS")[-1].onboard_control_sensors_health & prearm
+    d.stream_setpoints(until=1.8, rate_hz=20, thrust=0.2)
+    d.set_mode(6)  # OFFBOARD while disarmed, then the stream stops
+    d.run_until(3.0)
+    status = d.messages("SYS_STATUS")[-1]
+    assert status.onboard_control_sensors_present & prearm
+    assert not status.onboard_control_sensors_health & prearm

@@ -395,12 +395,9 @@ class Plant:
                                    self._yaw_rate_ff, dt, integrate=not self._landed)
 
         xn, rotors = self._dyn.step(x, self._rotors, cmd, force, air)
-        if xn[PD] >= self.ground_d_m:
-            xn = rest_on_ground(xn, self.ground_d_m)
-            self._landed = True
-        else:
-            self._landed = False
+        self._landed = xn[PD] >= self.ground_d_m
         if self._landed:  # the ground holds it (a touchdown impulse is not reported)
+            xn = rest_on_ground(xn, self.ground_d_m)
             self._acc = (0.0, 0.0, 0.0)
         else:
             self._acc = ((xn[VN] - x[VN]) / dt, (xn[VE] - x[VE]) / dt, (xn[VD] - x[VD]) / dt)

@@ -296,6 +296,8 @@ class _Flight:
         self.open_log()
         self.watchdog.start()
         self.wall_start_s = time.monotonic()
+        if self.interrupt.is_set():
+            raise FlightAborted("interrupted: before arming")
         await self.link.arm()
         self.event("armed")
         assert self.link.gate is not None

@@ -28,9 +28,8 @@ auto-disarm all run on the same simulated clock. The rules it keeps, as PX4 does
 
 from __future__ import annotations
 
-import collections
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -52,7 +51,7 @@ from sitl_plant.params import (
     decode_wire_value,
 )
 from sitl_plant.rotation import euler_from_quat, quat_from_yaw
-from sitl_plant.streams import LINK_GCS, LINK_OFFBOARD, LINKS, StreamSchedule
+from sitl_plant.streams import LINK_GCS, LINK_OFFBOARD, StreamSchedule
 from sitl_plant.telemetry import Home, Snapshot
 
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
@@ -160,7 +159,6 @@ class _Link:
     codec: LinkCodec
     schedule: StreamSchedule
     gcs_heard: bool = False
-    peers: dict = field(default_factory=dict)  # (sysid, compid) -> MAV_TYPE of its heartbeat
 
 
 def parameter_specs(vehicle, instance: int, scenario_names: list[str]) -> list[ParamSpec]:
@@ -633,8 +631,6 @@ class PlantSession:
         return ok
 
     def _on_heartbeat(self, message, link: _Link, now: float) -> None:
-        key = (message.get_srcSystem(), message.get_srcComponent())
-        link.peers[key] = message.type
         if message.type == mavlink.MAV_TYPE_GCS:
             link.gcs_heard = True
 
@@ -932,6 +928,13 @@ class PlantSession:
 
     # other -------------------------------------------------------------------------------------
 
+    def _on_mission_request_list(self, message, link: _Link, now: float) -> None:
+        """No missions, fences or rally points here: an empty list, so ground stations move on."""
+        if not self._targets_us(message.target_system, message.target_component):
+            return
+        self._send(link, mavlink.MAVLink_mission_count_message(
+            message.get_srcSystem(), message.get_srcComponent(), 0, message.mission_type))
+
     def _on_timesync(self, message, link: _Link, now: float) -> None:
         if message.tc1 == 0:  # a request: answer with our time, as PX4
             self._send(link, mavlink.MAVLink_timesync_message(int(round(self.plant.time_s * 1e9)),
@@ -975,6 +978,7 @@ _HANDLERS = {
     mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: PlantSession._on_param_request_list,
     mavlink.MAVLINK_MSG_ID_PARAM_SET: PlantSession._on_param_set,
     mavlink.MAVLINK_MSG_ID_TIMESYNC: PlantSession._on_timesync,
+    mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: PlantSession._on_mission_request_list,
 }
 
 

@@ -100,6 +100,18 @@ async def _fly(listen_port: int) -> dict:
             assert 14.0 < v["battery"].voltage_v < 17.5 and v["battery"].remaining_percent > 90
             assert v["gps_info"].num_satellites >= 8
 
+            # SET_MESSAGE_INTERVAL through MAVSDK: LOCAL_POSITION_NED from 30 to 50 Hz (sim)
+            await telemetry.set_rate_position_velocity_ned(50.0)
+            count = 0
+            async def count_positions():
+                nonlocal count
+                async for _ in telemetry.subscribe_position_velocity_ned():
+                    count += 1
+            counter = asyncio.create_task(count_positions())
+            await asyncio.sleep(1.0)
+            counter.cancel()
+            assert 50 * SPEED * 0.8 < count < 50 * SPEED * 1.2
+
             await action.arm()
             await latest.wait(lambda v: v["armed"] is True, 5.0, "armed in HEARTBEAT")
             await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.3))

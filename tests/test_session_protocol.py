@@ -225,3 +225,10 @@ def test_sys_status_prearm_bit_follows_the_arming_checks():
     status = d.messages("SYS_STATUS")[-1]
     assert status.onboard_control_sensors_present & prearm
     assert not status.onboard_control_sensors_health & prearm
+
+
+def test_mission_list_is_empty_so_ground_stations_move_on():
+    d = SessionDriver(make_session())
+    d.deliver(mavlink.MAVLink_mission_request_list_message(1, 1, 0), "gcs")
+    (count,) = d.messages("MISSION_COUNT", link="gcs")
+    assert count.count == 0 and count.target_system == 255

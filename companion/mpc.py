@@ -18,7 +18,6 @@ targets that cancel the estimated disturbance for the offset-free MPC. Only ``q`
 
 from __future__ import annotations
 
-
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -34,7 +33,7 @@ from companion.tuning import Tuning, TuningError, field_path
 _SLACK_QUADRATIC = 1.0  # small quadratic weight on the slacks, for OSQP's conditioning
 _INF = np.inf
 _S = osqp.SolverStatus
-OSQP_FIXED_SETTINGS = dict(adaptive_rho=True, adaptive_rho_interval=25)
+_OSQP_FIXED_SETTINGS = dict(adaptive_rho=True, adaptive_rho_interval=25)
 """OSQP settings that are not tuning parameters (fixed interval: deterministic iterations)."""
 _RELAXABLE = (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE, _S.OSQP_TIME_LIMIT_REACHED,
               _S.OSQP_MAX_ITER_REACHED)  # a hard terminal set then gets a second, relaxed solve
@@ -76,7 +75,6 @@ class MpcController:
     def _build(self) -> None:
         t, n = self.tuning, self.horizon
         a, b = self.model.a, self.model.b
-        self._ix = 0
         self._iu = NX * (n + 1)
         self._is = self._iu + NU * n
         self._it = self._is + n
@@ -151,7 +149,7 @@ class MpcController:
             warm_starting=True, polishing=t.osqp_polish, eps_abs=t.osqp_eps_abs,
             eps_rel=t.osqp_eps_rel, max_iter=t.osqp_max_iter,
             check_termination=t.osqp_check_termination, time_limit=self._attempt_budget_s,
-            **OSQP_FIXED_SETTINGS)
+            **_OSQP_FIXED_SETTINGS)
 
     @property
     def variable_count(self) -> int:

@@ -300,8 +300,12 @@ class PlantSession:
     # ------------------------------------------------------------------ the sans-I/O interface
 
     def receive_datagram(self, data: bytes, link: str, addr: Address, now: float) -> None:
-        """Handle one UDP datagram that arrived on ``link`` from ``addr`` at sim time ``now``."""
-        self._advance(now)
+        """Handle one UDP datagram that arrived on ``link`` from ``addr`` at sim time ``now``.
+
+        Whatever fell due before ``now`` (a loss timeout, a stream slot) runs first, so events
+        keep their simulated order even when the timer has not fired yet.
+        """
+        self.handle_timer(now)
         state = self._links[link]
         state.peer = addr
         self.counters.datagrams_received += 1

@@ -162,3 +162,14 @@ def test_arming_in_offboard_without_stream_is_temporarily_rejected():
     assert d.set_mode(OFFBOARD_MAIN)[-1] == ACCEPTED  # disarmed: allowed with a stream
     d.run_until(4.0)  # stream stopped
     assert d.arm() == [TEMP_REJECTED] and not d.session.armed
+
+
+def test_a_late_setpoint_does_not_undo_a_loss_that_fell_due_before_it():
+    d = SessionDriver(make_session())
+    _fly_offboard(d, thrust=0.5, climb_until=1.5)
+    s = d.session
+    late = d.now + 1.3  # past COM_OF_LOSS_T, and no timer has run in between
+    data = mavlink.MAVLink_set_attitude_target_message(
+        0, 1, 1, 7, list(LEVEL), 0.0, 0.0, 0.0, 0.5).pack(d.codec)
+    s.receive_datagram(data, "offboard", SessionDriver.CLIENT, late)
+    assert s.failsafe and s.mode is FlightMode.POSCTL

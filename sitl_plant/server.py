@@ -30,6 +30,7 @@ from sitl_plant.vehicle import load_vehicle
 from sitl_plant.wind import wind_from_params
 
 LOG_FLUSH_PERIOD_S = 0.5  # wall seconds
+MAX_CATCH_UP_WALL_S = 0.05  # a timer this late (wall) or less still sends every missed slot
 
 
 @dataclass(frozen=True)
@@ -157,7 +158,8 @@ def build_session(options: ServerOptions, *, unix_time_at_boot_s: float = 0.0) -
     config = SessionConfig(
         instance=options.instance, home=options.home,
         offboard_peer=(host, ports[LINK_OFFBOARD][1]), gcs_peer=(host, ports[LINK_GCS][1]),
-        unix_time_at_boot_s=unix_time_at_boot_s, param_overrides=tuple(overrides))
+        unix_time_at_boot_s=unix_time_at_boot_s, param_overrides=tuple(overrides),
+        max_catch_up_s=max(0.25, MAX_CATCH_UP_WALL_S * options.speed_factor))
     return PlantSession(plant, vehicle, config, scenario_names=names,
                         scenario_loader=load_scenario, wind_builder=wind_from_params)
 
@@ -360,7 +362,8 @@ async def serve(options: ServerOptions, *, stop: asyncio.Event | None = None,
         print(f"sitl-plant stopped: sim {sim:.2f} s in wall {wall:.2f} s; received "
               f"{c.datagrams_received} datagrams ({c.malformed} malformed, {c.wrong_target} for "
               f"other targets), sent {c.datagrams_sent}; setpoints {c.setpoints_accepted} "
-              f"accepted, {c.setpoints_rejected} rejected; failsafes {c.failsafes}"
+              f"accepted, {c.setpoints_rejected} rejected; failsafes {c.failsafes}; "
+              f"late timers {c.late_timers}"
               + (f"; {c.handler_errors} handler errors, last: {session.last_handler_error}"
                  if c.handler_errors else ""),
               file=sys.stderr, flush=True)

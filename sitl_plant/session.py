@@ -82,7 +82,6 @@ OFFBOARD_LOSS_ACTIONS = {
 ACTION_TERMINATE = 6
 ACTION_DISARM = 7
 
-MAX_CATCH_UP_S = 0.25        # a timer later than this skips missed stream slots instead
 SUPERVISION_PERIOD_S = 0.02   # commander-style checks (take-off done, landed, disarm) at 50 Hz
 TAKEOFF_DONE_MARGIN_M = 0.2   # take-off is complete within this of the target height
 RTL_ARRIVAL_RADIUS_M = 0.5    # RTL starts to land within this of home (horizontally)
@@ -113,6 +112,8 @@ class SessionConfig:
     """Capacity of the simulated 4S battery, mAh."""
     unix_time_at_boot_s: float = 0.0
     """Wall-clock epoch of sim time 0, for SYSTEM_TIME only (0 = unknown)."""
+    max_catch_up_s: float = 0.25
+    """A timer later than this (sim s) skips missed stream slots instead of sending them."""
     param_overrides: tuple[tuple[str, float | int], ...] = ()
     """(name, value) pairs applied at boot, read-only parameters included (``--param``)."""
 
@@ -143,6 +144,7 @@ class SessionCounters:
     datagrams_sent: int = 0
     failsafes: int = 0
     handler_errors: int = 0
+    late_timers: int = 0
 
 
 @dataclass(frozen=True)
@@ -322,9 +324,11 @@ class PlantSession:
         Deadlines that passed since the last call are run in time order, each with the state at
         its own time, so a late call (an event loop wakes with millisecond granularity, which
         at 10x is 10 ms of flight) still streams at the configured rates. A call more than
-        MAX_CATCH_UP_S late skips the missed deadlines instead, as an overloaded PX4 would.
+        ``config.max_catch_up_s`` late skips the missed deadlines instead (counted in
+        ``counters.late_timers``), as an overloaded PX4 would.
         """
-        if now - self._earliest_deadline() > MAX_CATCH_UP_S:
+        if now - self._earliest_deadline() > self.config.max_catch_up_s:
+            self.counters.late_timers += 1
             self._run_deadline(now)
             return
         while True:

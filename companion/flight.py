@@ -522,13 +522,20 @@ class _Flight:
                 self.offboard_attempts += 1
                 self.offboard_task = asyncio.ensure_future(link.start_offboard())
         elif self.stage == "climb":
+            # The mission starts once the vehicle is at the start and settled there, or, for a
+            # controller with a steady-state offset (no integral action, in wind), once the
+            # climb reference has arrived and the vehicle has stopped moving.
             start = self.origin + np.asarray(self.o.mission.start.pos_ned_m)
-            close = np.linalg.norm(state.pos_ned_m - start) < fc.start_tolerance_m
-            if close:
+            offset = float(np.linalg.norm(state.pos_ned_m - start))
+            climb_s = float(np.linalg.norm(start - self.climb_from)) / fc.takeoff_speed_mps
+            still = stage_t > climb_s and float(np.linalg.norm(state.vel_ned_mps)) < 0.15
+            if offset < fc.start_tolerance_m or still:
                 self.settled_since = self.settled_since if self.settled_since is not None else t
                 if t - self.settled_since >= fc.start_settle_s:
                     self.mission_t0 = t
-                    self.event(f"mission start reached: {self.o.mission.name}")
+                    note = "" if offset < fc.start_tolerance_m else \
+                        f" (settled {offset:.2f} m from it)"
+                    self.event(f"mission start reached: {self.o.mission.name}{note}")
                     self.set_stage("mission", "mission")
             else:
                 self.settled_since = None
@@ -679,6 +686,13 @@ class _Flight:
             period_ms_p99=_percentile(self.periods_ms, 99),
             fallbacks=self.fallbacks)
 
+    def final_outcome(self) -> str:
+        if self.outcome:
+            return self.outcome
+        if self.mission_completed and self.link.on_ground:
+            return "landed"
+        return "ended"
+
     async def shutdown(self) -> None:
         """Always: no stream left running, watchdog stopped, log closed."""
         self.watchdog.stop()
@@ -693,7 +707,7 @@ class _Flight:
                 pass
         self.solver.shutdown(wait=False)
         if self.log is not None:
-            self.log.comment(f"outcome: {self.outcome}")
+            self.log.comment(f"outcome: {self.final_outcome()}")
             self.log.close()
 
 
@@ -737,10 +751,8 @@ async def fly(options: FlightOptions, *, ui: FlightUI | None = None,
             raise
         finally:
             await flight.shutdown()
-        outcome = flight.outcome or ("landed" if flight.mission_completed else "ended")
+        outcome = flight.final_outcome()
         landed = bool(link.on_ground)
-        if outcome == "ended" and landed:
-            outcome = "landed"
         return FlightSummary(
             outcome=outcome, landed=landed, mission_completed=flight.mission_completed,
             log_path=options.log_path, stats=flight.stats(), events=tuple(flight.events),

@@ -7,21 +7,23 @@ import numpy as np
 import pytest
 
 from companion.logs import read_flight_log
-from conftest import fly_on_plant, read_truth, takeoff_point
+from conftest import SPEED, fly_on_plant, read_truth, takeoff_point
 
-# (scenario, controller, bound on the mean |error| per axis over the last second of the hold, m)
+# (scenario, controller, plant speed factor, bound on the mean |error| per axis over the last
+# second of the hold, m). The breeze needs integral action (plain MPC settles off target in a
+# steady wind); the offset-free MPC's solve-time tail is long enough that it flies in real time.
 CASES = [
-    ("paper-constant", "mpc", 0.15),
-    ("paper-gust", "mpc", 0.15),
-    ("paper-gaussian", "mpc", 0.15),
-    ("breeze", "mpc-offset-free", 0.15),
+    ("paper-constant", "mpc", SPEED, 0.15),
+    ("paper-gust", "mpc", SPEED, 0.15),
+    ("paper-gaussian", "mpc", SPEED, 0.15),
+    ("breeze", "mpc-offset-free", 1.0, 0.15),
 ]
 
 
-@pytest.mark.parametrize("scenario, controller, bound_m", CASES)
-def test_paper_mission_lands_on_target(tmp_path, scenario, controller, bound_m):
+@pytest.mark.parametrize("scenario, controller, speed, bound_m", CASES)
+def test_paper_mission_lands_on_target(tmp_path, scenario, controller, speed, bound_m):
     summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, scenario=scenario,
-                                                 controller=controller))
+                                                 controller=controller, speed=speed))
     assert summary.outcome == "landed", summary.events
     assert summary.mission_completed and summary.landed
     assert summary.stats.steps > 100 and summary.stats.solve_ms_p50 > 0.0

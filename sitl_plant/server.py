@@ -21,6 +21,7 @@ import numpy as np
 
 from sitl_plant.groundtruth_log import GroundTruthLog
 from sitl_plant.impairment import ImpairmentConfig, LinkImpairment
+from sitl_plant.params import coerce_param_text, parse_param_assignment
 from sitl_plant.plant import Plant
 from sitl_plant.scenario import list_scenarios, load_scenario
 from sitl_plant.session import PlantSession, SessionConfig, parameter_specs
@@ -138,7 +139,6 @@ class _Endpoint(asyncio.DatagramProtocol):
 
 def build_session(options: ServerOptions, *, unix_time_at_boot_s: float = 0.0) -> PlantSession:
     """The plant and its session as ``options`` describe them (raises ValueError on bad options)."""
-    from sitl_plant.params import coerce_param_text, parse_param_assignment
     vehicle = load_vehicle(options.vehicle)
     scenario = load_scenario(options.scenario)
     plant = Plant(vehicle, scenario, seed=options.seed, physics_rate_hz=options.physics_rate_hz)

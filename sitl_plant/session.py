@@ -296,7 +296,10 @@ class PlantSession:
         self._battery_current_a = 0.0
 
         self.plant.command_motors_off()
-        if self.params.get("SIM_WIND_SCEN") >= 0:
+        overridden = {name for name, _ in config.param_overrides}
+        if overridden & WIND_PARAMS:
+            self._apply_wind_params()
+        elif self.params.get("SIM_WIND_SCEN") >= 0:
             self._apply_scenario_param()
 
     # ------------------------------------------------------------------ the sans-I/O interface
@@ -905,24 +908,25 @@ class PlantSession:
 
     def _on_param_changed(self, name: str, previous, now: float) -> None:
         if name in WIND_PARAMS:
-            self._apply_wind_params(name, previous)
+            try:
+                self._apply_wind_params()
+            except ValueError as exc:
+                self.params.set(name, previous, force=True)
+                raise ParamError(f"{name}: {exc}") from None
         elif name == "SIM_WIND_SCEN":
             self._apply_scenario_param()
 
-    def _apply_wind_params(self, name: str, previous) -> None:
+    def _apply_wind_params(self) -> None:
+        """Rebuild the wind from SIM_WIND_* / SIM_GUST_* and give it to the plant at once."""
         if self._wind_builder is None:
             return
         get = self.params.get
-        try:
-            scenario = self._wind_builder(
-                get("SIM_WIND_SPD"), get("SIM_WIND_DIR"), get("SIM_WIND_TURB"),
-                gust_mps=get("SIM_GUST_SPD"), gust_start_s=get("SIM_GUST_START"),
-                gust_end_s=get("SIM_GUST_END"),
-                acts_as="force" if get("SIM_WIND_ACTS") == 1 else "velocity")
-        except ValueError as exc:
-            self.params.set(name, previous, force=True)
-            raise ParamError(f"{name}: {exc}") from None
-        self.plant.set_scenario(scenario)
+        scenario = self._wind_builder(
+            get("SIM_WIND_SPD"), get("SIM_WIND_DIR"), get("SIM_WIND_TURB"),
+            gust_mps=get("SIM_GUST_SPD"), gust_start_s=get("SIM_GUST_START"),
+            gust_end_s=get("SIM_GUST_END"),
+            acts_as="force" if get("SIM_WIND_ACTS") == 1 else "velocity")
+        self.plant.set_scenario(scenario, time_origin_s=0.0)  # gust times are sim time
         self.params.set("SIM_WIND_SCEN", -1, force=True)
         self._statustext(mavlink.MAV_SEVERITY_INFO, f"Wind: {scenario.description}")
 

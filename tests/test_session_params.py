@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import struct
 
+import numpy as np
+
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -122,3 +124,24 @@ def test_param_store_rules():
         store.set("A_REAL", 1.5)
     for value in (0, 1, -1, 123456, -(2**31), 2**31 - 1):
         assert decode_wire_value(INT32, encode_wire_value(INT32, value)) == value
+
+
+def test_wind_params_given_at_start_set_the_wind():
+    d = SessionDriver(make_session("SIM_WIND_SPD=2", "SIM_WIND_DIR=180"))
+    d.run_until(0.1)
+    _, air = d.session.plant.wind_now
+    assert air[0] == pytest.approx(2.0, abs=1e-9)  # from the south: air moves north
+
+
+def test_gust_params_use_simulated_time():
+    d = SessionDriver(make_session())
+    d.run_until(1.0)
+    for name, value in (("SIM_WIND_ACTS", _int_as_float(1)), ("SIM_GUST_START", 2.0),
+                        ("SIM_GUST_END", 2.5), ("SIM_GUST_SPD", 0.5)):
+        _set(d, name, value, INT32 if name == "SIM_WIND_ACTS" else REAL32)
+    d.run_until(1.9)
+    assert np.allclose(d.session.plant.wind_now[0], 0.0)
+    d.run_until(2.2)
+    assert d.session.plant.wind_now[0][0] == pytest.approx(-0.5)  # from the north, 0.5 N
+    d.run_until(2.7)
+    assert np.allclose(d.session.plant.wind_now[0], 0.0)

@@ -6,7 +6,6 @@ import math
 import struct
 
 import numpy as np
-
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 

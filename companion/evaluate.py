@@ -55,6 +55,10 @@ DEFAULT_JOBS = 2
 """Flights in parallel by default (this project's reference machine has 2 cores)."""
 TRUTH_LOG_RATE_HZ = 100.0
 """Rows per second of simulated time in the plant's ground-truth log."""
+DEGRADED_PERIOD_RATIO = 4.0
+"""A flight whose longest control period (vehicle time) exceeds this many median periods —
+three control steps lost in a row — was starved of CPU: at speed factor S every wall-time
+stall weighs S times more. It is flown again (``--retries``) and flagged in the report."""
 
 
 @dataclass(frozen=True)
@@ -172,7 +176,8 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
     rms_3d_m, hold_rms_3d_m, max_3d_m, hold_max_3d_m, hold_std_3d_m, ss_error_3d_m; max_tilt_deg (mission),
     max_tilt_flight_deg (takeoff to landing), final_tilt_deg,
     tilt_violation_s, vel_violation_s.<axis>; loop figures loop_rate_hz, solve_ms_p50/p99/max,
-    state_age_ms_p50/p99, missed_deadlines, fallbacks; link figures sp_interval_ms_p50/p99,
+    state_age_ms_p50/p99, missed_deadlines, fallbacks, loop_period_ms_p50/max (vehicle ms
+    between control steps) and timing_degraded (0/1, see DEGRADED_PERIOD_RATIO); link figures sp_interval_ms_p50/p99,
     sp_jitter_ms (std of the inter-arrival time), sp_gap_ms_max, sp_rejected, failsafe (0/1).
     """
     from companion import metrics as m
@@ -214,6 +219,15 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
     else:
         out["final_tilt_deg"] = float("nan")
 
+    controlled = np.isin(flight["phase"], list(m.CONTROLLED_PHASES))
+    if "loop_period_ms" in flight and controlled.any():
+        period = flight["loop_period_ms"][controlled]
+        out["loop_period_ms_p50"] = float(np.nanmedian(period))
+        out["loop_period_ms_max"] = float(np.nanmax(period))
+    else:
+        out["loop_period_ms_p50"] = out["loop_period_ms_max"] = float("nan")
+    out["timing_degraded"] = float(
+        out["loop_period_ms_max"] > DEGRADED_PERIOD_RATIO * out["loop_period_ms_p50"])
     loop = m.loop_metrics(flight["vehicle_time_s"], flight["phase"], flight["solve_ms"],
                           flight["state_age_ms"], flight["missed_deadline"], flight["fallback"])
     out.update(loop_rate_hz=loop.rate_hz, solve_ms_p50=loop.solve_ms.p50,
@@ -347,7 +361,7 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
     result = _summary_dict(summary)
     if ui is not None:
         result["wind_applied_at_s"] = ui.applied_at_s
-        if not ui.confirmed():
+        if ui.applied_at_s is not None and not ui.confirmed():
             raise RuntimeError(f"the plant did not confirm wind scenario {case.scenario} "
                                f"(STATUSTEXT seen: {gcs.statustexts[-3:]})")
     return result
@@ -371,8 +385,9 @@ def _fly_and_measure(spec: FlightSpec, flight_log: Path, truth_log: Path
 def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> FlightResult:
     """Fly one flight and measure it (in this process). Never raises: errors become outcomes.
 
-    A flight that does not end ``landed`` is flown again, up to ``retries`` times, with the
-    same seed; the outcomes of the failed attempts stay in ``summary["retried"]`` and the
+    A flight that does not end ``landed``, or whose timing was degraded (a control period
+    longer than DEGRADED_PERIOD_RATIO median periods), is flown again, up to ``retries`` times,
+    with the same seed; the outcomes of the failed attempts stay in ``summary["retried"]`` and the
     report lists them. (An unattended benchmark on a shared machine must survive one bad
     moment; it must not hide a controller that cannot fly — a second failure is reported.)
     """
@@ -388,9 +403,12 @@ def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> Fl
         except Exception as exc:  # the evaluation goes on; the report shows the failure
             outcome = "error: " + traceback.format_exception_only(type(exc), exc)[-1].strip()
             summary, figures = {}, {}
-        if outcome == "landed" or attempt == retries:
+        degraded = bool(figures.get("timing_degraded", 0.0))
+        if (outcome == "landed" and not degraded) or attempt == retries:
             break
-        failures.append(outcome)
+        failures.append(outcome if outcome != "landed" else
+                        f"landed, timing degraded (longest control period "
+                        f"{figures['loop_period_ms_max']:.0f} ms)")
     summary["retried"] = failures
     return FlightResult(spec, outcome, time.monotonic() - t0, figures, str(flight_log),
                         str(truth_log), summary)

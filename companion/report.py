@@ -288,6 +288,15 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
         lines += ["**Flights that did not end landed:**", ""]
         lines += [f"- `{r.spec.run_id}`: {r.outcome}" for r in failed]
         lines.append("")
+    degraded = [r for r in run.results if r.metrics.get("timing_degraded")]
+    if degraded:
+        lines += ["**Flights with degraded timing** (a control period over 4× the median: the "
+                  "machine starved the loop; their figures are less faithful — rerun on a "
+                  "quieter machine or at a lower `--speed-factor`):", ""]
+        lines += [f"- `{r.spec.run_id}`: longest control period "
+                  f"{r.metrics['loop_period_ms_max']:.0f} ms (median "
+                  f"{r.metrics['loop_period_ms_p50']:.0f} ms)" for r in degraded]
+        lines.append("")
     retried = [r for r in run.results if r.summary.get("retried")]
     if retried:
         lines += ["**Flights flown again after a failed attempt** (same seed; the table uses the "
@@ -415,12 +424,14 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
                      str(int(sum(r.metrics.get("fallbacks", 0) for r in rs))),
                      _num(m("state_age_ms_p50").median, 1),
                      _num(m("sp_interval_ms_p50").median, 1), _num(m("sp_jitter_ms").median, 1),
-                     _num(m("sp_gap_ms_max").max, 0),
+                     _num(m("sp_gap_ms_max").max, 0), _num(m("loop_period_ms_max").max, 0),
+                     str(int(sum(r.metrics.get("timing_degraded", 0) for r in rs))),
                      str(int(sum(r.metrics.get("failsafe", 0) for r in rs)))))
     lines += _table(("controller", "flights", "solve p50 [ms]", "solve p99 [ms]",
                      "solve max [ms]", "loop [Hz]", "missed deadlines", "fallbacks",
                      "state age p50 [ms]", "sp interval p50 [ms]", "sp jitter σ [ms]",
-                     "longest sp gap [ms]", "failsafes"), rows)
+                     "longest sp gap [ms]", "longest loop period [ms]", "degraded flights",
+                     "failsafes"), rows)
 
     # Checks.
     deltas = check_deltas(run)

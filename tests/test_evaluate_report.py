@@ -80,3 +80,24 @@ def test_outputs_are_written(run, tmp_path):
         pytest.approx(0.03, abs=1e-4)
     assert all("/" not in f["truth_log"] for f in data["flights"])  # no machine paths
     assert len(data["flights"]) == 6
+
+
+def test_a_stalled_control_loop_marks_the_flight_degraded(tmp_path):
+    flight = write_flight_log(tmp_path / "f.csv")
+    truth = write_ground_truth(tmp_path / "t.csv")
+    lines = flight.read_text().splitlines()
+    header_at = next(i for i, line in enumerate(lines) if not line.startswith("#"))
+    lines[header_at] += ",loop_period_ms"
+    for i in range(header_at + 1, len(lines)):
+        lines[i] += ",50.0"
+    healthy = tmp_path / "healthy.csv"
+    healthy.write_text("\n".join(lines) + "\n")
+    m = evaluate.measure(healthy, truth)
+    assert (m["loop_period_ms_p50"], m["loop_period_ms_max"], m["timing_degraded"]) == (
+        50.0, 50.0, 0.0)
+    stalled_row = header_at + 1 + 200  # a mission row (t = 10 s)
+    lines[stalled_row] = lines[stalled_row].rsplit(",", 1)[0] + ",250.0"
+    stalled = tmp_path / "stalled.csv"
+    stalled.write_text("\n".join(lines) + "\n")
+    m = evaluate.measure(stalled, truth)
+    assert m["loop_period_ms_max"] == 250.0 and m["timing_degraded"] == 1.0

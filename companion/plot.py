@@ -188,12 +188,14 @@ _ORIGIN_LABEL = {"mission": "time from mission start [s]",
 
 
 def _view(flight: LogTable, t: np.ndarray, origin: str) -> tuple[float, np.ndarray]:
-    """(t0, mask) of the rows to draw: from 0.5 s before the mission to its end."""
+    """(t0, mask) of the rows to draw: from 0.5 s before the mission to its end; no rows if
+    the flight never reached its mission (an aborted climb is not drawn as a mission)."""
     t0 = _origin_s(flight, origin)
     tf = flight["vehicle_time_s"]
     mission = flight["phase"] == "mission"
-    first = float(tf[mission][0]) if mission.any() else float(tf[0])
-    last = float(tf[mission][-1]) if mission.any() else float(tf[-1])
+    if not mission.any():
+        return t0, np.zeros(np.shape(t), dtype=bool)
+    first, last = float(tf[mission][0]), float(tf[mission][-1])
     return t0, (t >= first - 0.5) & (t <= last)
 
 

@@ -602,6 +602,12 @@ def _git_commit() -> str:
         return ""
 
 
+def _label(r: "FlightResult") -> str:
+    if r.outcome == "landed":
+        return r.spec.controller
+    return f"{r.spec.controller} ({r.outcome.split(':')[0]})"
+
+
 def evaluation_figures(run: EvaluationRun, fig_dir: str | Path) -> list[Path]:
     """Fig. 4 counterparts (paper cases, mpc) and one controller overlay per case.
 
@@ -630,8 +636,8 @@ def evaluation_figures(run: EvaluationRun, fig_dir: str | Path) -> list[Path]:
                                    fig_dir / "fig4a-positions.png"))
         written.append(save_figure(cases_figure(columns, "inputs"), fig_dir / "fig4b-inputs.png"))
     for case in run.cases:
-        runs = [(ctl, *logs_of(flights[(case, ctl)])) for ctl in run.controllers
-                if (case, ctl) in flights]
+        runs = [(_label(flights[(case, ctl)]), *logs_of(flights[(case, ctl)]))
+                for ctl in run.controllers if (case, ctl) in flights]
         if len(runs) < 2:
             continue
         step = CASES[case].kind == "step"

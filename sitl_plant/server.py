@@ -345,11 +345,17 @@ async def serve(options: ServerOptions, *, stop: asyncio.Event | None = None,
     session = build_session(options, unix_time_at_boot_s=time.time())
     server = PlantServer(options, session)
     stop = stop or asyncio.Event()
+    if options.log_path:
+        try:
+            Path(options.log_path).open("a", encoding="utf-8").close()
+        except OSError as exc:
+            raise ValueError(f"--log {options.log_path}: cannot write ({exc.strerror or exc})") from None
     try:
         await server.start()
     except OSError as exc:
         server.close()
-        raise ValueError(f"cannot bind {options.bind}: {exc.strerror or exc}") from None
+        raise ValueError(f"cannot bind {options.bind} (ports {options.ports}): "
+                         f"{exc.strerror or exc}") from None
     print(server.ready_line(), file=out, flush=True)
     try:
         await stop.wait()

@@ -209,3 +209,7 @@ def test_cli_help_lists_every_c2_option_and_bad_options_fail_clearly():
                           "--offboard-local-port", "0", "--gcs-local-port", "0"],
                          capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "COM_OBL_RC_ACT" in bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "sitl_plant", "--log", "no-such-dir/truth.csv",
+                          "--offboard-local-port", "0", "--gcs-local-port", "0"],
+                         capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2 and "no-such-dir/truth.csv" in bad.stderr and not bad.stdout

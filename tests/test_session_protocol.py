@@ -232,3 +232,20 @@ def test_mission_list_is_empty_so_ground_stations_move_on():
     d.deliver(mavlink.MAVLink_mission_request_list_message(1, 1, 0), "gcs")
     (count,) = d.messages("MISSION_COUNT", link="gcs")
     assert count.count == 0 and count.target_system == 255
+
+
+def test_long_statustext_is_sent_in_mavlink2_chunks():
+    from sitl_plant.mavlink_codec import statustext_messages
+    text = "Failsafe activated: offboard signal lost, switching to AUTO.LOITER (test)"
+    chunks = statustext_messages(mavlink.MAV_SEVERITY_CRITICAL, text, chunk_id=7)
+    assert [c.chunk_seq for c in chunks] == [0, 1] and {c.id for c in chunks} == {7}
+    assert _text(chunks[0]) + _text(chunks[1]) == text
+    exact = statustext_messages(mavlink.MAV_SEVERITY_INFO, "x" * 100, chunk_id=8)
+    assert [len(_text(c)) for c in exact] == [50, 50, 0]  # an empty chunk ends it
+    (single,) = statustext_messages(mavlink.MAV_SEVERITY_INFO, "Takeoff complete", chunk_id=9)
+    assert single.id == 0
+
+
+def _text(message) -> str:
+    text = message.text
+    return text.decode() if isinstance(text, bytes) else text

@@ -35,7 +35,8 @@ class Latest:
             asyncio.create_task(self._keep(name, getattr(telemetry, f"subscribe_{name}")()))
             for name in ("position_velocity_ned", "attitude_euler", "attitude_quaternion",
                          "landed_state", "armed", "flight_mode", "health", "position", "home",
-                         "battery", "gps_info", "in_air")
+                         "battery", "gps_info", "in_air", "altitude", "odometry", "imu",
+                         "raw_gps", "fixedwing_metrics", "health_all_ok")
         ]
 
     async def _keep(self, name, generator) -> None:
@@ -77,7 +78,8 @@ async def _fly(listen_port: int) -> dict:
 
             await latest.wait(lambda v: all(k in v for k in (
                 "position_velocity_ned", "attitude_euler", "attitude_quaternion", "landed_state",
-                "armed", "flight_mode", "health", "position", "home", "battery", "gps_info")),
+                "armed", "flight_mode", "health", "position", "home", "battery", "gps_info",
+                "altitude", "odometry", "imu", "raw_gps", "fixedwing_metrics")),
                 8.0, "every telemetry topic")
             await latest.wait(lambda v: v["health"].is_home_position_ok
                               and v["health"].is_global_position_ok
@@ -99,6 +101,13 @@ async def _fly(listen_port: int) -> dict:
             assert v["home"].longitude_deg == pytest.approx(8.545594, abs=1e-6)
             assert 14.0 < v["battery"].voltage_v < 17.5 and v["battery"].remaining_percent > 90
             assert v["gps_info"].num_satellites >= 8
+            assert v["raw_gps"].absolute_altitude_m == pytest.approx(488.0, abs=0.01)
+            assert abs(v["altitude"].altitude_relative_m) < 1e-3
+            assert v["altitude"].altitude_amsl_m == pytest.approx(488.0, abs=0.01)
+            assert v["imu"].acceleration_frd.down_m_s2 == pytest.approx(-9.80665, abs=1e-3)
+            assert abs(v["odometry"].q.w - 1.0) < 1e-6 and abs(v["odometry"].position_body.z_m) < 1e-3
+            assert v["fixedwing_metrics"].throttle_percentage == pytest.approx(0.0)
+            await latest.wait(lambda v: v.get("health_all_ok") is True, 5.0, "health_all_ok")
 
             # SET_MESSAGE_INTERVAL through MAVSDK: LOCAL_POSITION_NED from 30 to 50 Hz (sim)
             await telemetry.set_rate_position_velocity_ned(50.0)

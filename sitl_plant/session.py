@@ -145,6 +145,7 @@ class SessionCounters:
     failsafes: int = 0
     handler_errors: int = 0
     late_timers: int = 0
+    unsupported_setpoints: int = 0
 
 
 @dataclass(frozen=True)
@@ -666,6 +667,16 @@ class PlantSession:
         if self.mode is FlightMode.OFFBOARD and self.armed:
             self._command_setpoint(setpoint)
 
+    def _on_unsupported_setpoint(self, message, link: _Link, now: float) -> None:
+        """Position/velocity/acceleration setpoints: not flown here (PX4 would); said once a second."""
+        if not self._targets_us(message.target_system, message.target_component):
+            return
+        self.counters.unsupported_setpoints += 1
+        if now - self._last_setpoint_warning_s >= SETPOINT_WARNING_PERIOD_S:
+            self._last_setpoint_warning_s = now
+            self._statustext(mavlink.MAV_SEVERITY_WARNING,
+                             f"{message.get_type()} is not supported: use SET_ATTITUDE_TARGET")
+
     def _parse_setpoint(self, message) -> tuple[_AttitudeSetpoint | None, bool, str]:
         """(setpoint or None, counts as a sign of life, why it was rejected)."""
         mask = message.type_mask
@@ -991,6 +1002,8 @@ _HANDLERS = {
     mavlink.MAVLINK_MSG_ID_PARAM_SET: PlantSession._on_param_set,
     mavlink.MAVLINK_MSG_ID_TIMESYNC: PlantSession._on_timesync,
     mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: PlantSession._on_mission_request_list,
+    mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: PlantSession._on_unsupported_setpoint,
+    mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: PlantSession._on_unsupported_setpoint,
 }
 
 

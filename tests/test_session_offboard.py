@@ -173,3 +173,16 @@ def test_a_late_setpoint_does_not_undo_a_loss_that_fell_due_before_it():
         0, 1, 1, 7, list(LEVEL), 0.0, 0.0, 0.0, 0.5).pack(d.codec)
     s.receive_datagram(data, "offboard", SessionDriver.CLIENT, late)
     assert s.failsafe and s.mode is FlightMode.POSCTL
+
+
+def test_position_setpoints_are_not_flown_and_not_a_sign_of_life():
+    d = SessionDriver(make_session())
+    d.gcs_heartbeat(link="offboard")
+    d.arm()
+    for k in range(30):
+        d.deliver(mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 0, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0),
+            at=0.05 * k)
+    assert d.session.counters.unsupported_setpoints == 30
+    assert d.set_mode(OFFBOARD_MAIN)[-1] == TEMP_REJECTED
+    assert any("not supported" in m.text for m in d.messages("STATUSTEXT", link="offboard"))

@@ -501,9 +501,8 @@ def _why_not_settled(run: EvaluationRun, agg, case: str, ctl: str) -> str:
     if outcomes and outcomes != ["landed"]:
         return f"{ctl} did not complete the flight ({'; '.join(outcomes)})"
     if math.isfinite(hold) and hold > SETTLED_HOLD_STD_M:
-        return (f"{ctl} never reached a steady state (error σ {_cm(hold)} cm over the hold, max tilt "
-                f"{_num(_median(agg, case, ctl, 'max_tilt_deg'), 1)}°): its closed loop "
-                f"oscillates on this plant")
+        return (f"{ctl} did not settle (error σ {_cm(hold)} cm about its mean over the hold, "
+                f"max tilt {_num(_median(agg, case, ctl, 'max_tilt_deg'), 1)}°)")
     return ""
 
 
@@ -517,7 +516,8 @@ def _offset_explanation(run: EvaluationRun, agg, oc: dict) -> str:
         for ctl, kept in row["others_keep_offset"].items():
             bits.append(f"{ctl} {'keeps' if kept else 'does not keep'} an offset "
                         f"({_cm(ss[ctl], 2)} cm)")
-        reasons = [w for c in ss if (w := _why_not_settled(run, agg, row["case"], c))]
+        reasons = [w for c in ("mpc-offset-free", "mpc", "lqr") if c in ss
+                   and (w := _why_not_settled(run, agg, row["case"], c))]
         if reasons:
             bits.append("why: " + "; ".join(reasons))
         parts.append("; ".join(bits) + ".")
@@ -537,7 +537,7 @@ def _dryden_explanation(run: EvaluationRun, agg, dr: dict) -> str:
         if not math.isfinite(r):
             text += ", not flown" if "mpc-offset-free" not in agg.get(row["case"], {}) else ""
         why = _why_not_settled(run, agg, row["case"], "mpc-offset-free")
-        if not row["offset_free_met"] and why and "oscillates" not in why:
+        if not row["offset_free_met"] and why and "did not complete" in why:
             text += f"; {why}"
         parts.append(text + ")")
     return "; ".join(parts) + "."

@@ -39,8 +39,8 @@ from companion.config import AppConfig
 from companion.flightlog import FlightLog, FlightLogRow
 from companion.mission import Mission, MissionReference, ramp_reference
 from companion.tuning import Tuning
-from companion.vehicle import (LinkError, VehicleLink, attitude_message, mode_name,
-                               route_mavsdk_log, FlightMode)
+from companion.vehicle import (MAVSDK_LOG, FlightMode, LinkError, VehicleLink,
+                               attitude_message, mode_name, route_mavsdk_log)
 from companion.watchdog import Watchdog
 
 NAN3 = (math.nan, math.nan, math.nan)
@@ -651,7 +651,9 @@ class _Flight:
         return FlightStatus(
             t_s=t, phase=self.phase, stage=self.stage, mode=row.mode, armed=self.link.armed,
             link=("connected" if self.link.telemetry_age_s() < 0.5 else
-                  f"silent {self.link.telemetry_age_s():.1f} s"),
+                  f"silent {self.link.telemetry_age_s():.1f} s")
+            + (f", {MAVSDK_LOG.warnings} MAVSDK warnings (last: {MAVSDK_LOG.last_warning})"
+               if MAVSDK_LOG.warnings else ""),
             pos_ned_m=_tuple3(state.pos_ned_m - self.origin),
             vel_ned_mps=row.vel_ned_mps,
             ref_ned_m=_tuple3(np.asarray(row.ref_ned_m) - self.origin),

@@ -30,7 +30,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -201,6 +201,7 @@ class _Flight:
         self.yaw_rad = 0.0
         self.disarm_attempts = 0
         self.offboard_attempts = 1
+        self.land_attempts = 0
         self.watchdog = Watchdog(
             clock, self._watchdog_close, link.telemetry_age_s,
             setpoint_timeout_s=self.cfg.safety.setpoint_timeout_s,
@@ -574,8 +575,16 @@ class _Flight:
             elif link.on_ground and stage_t > 0.5:
                 self.set_stage("disarm")
         elif self.stage == "px4-land":
+            retry_due = stage_t > 3.0 * (self.land_attempts + 1)
             if link.on_ground:
                 self.set_stage("disarm", "land" if self.phase == "land" else self.phase)
+            elif (retry_due and link.flight_mode not in (FlightMode.LAND, None)
+                  and link.flight_mode in (FlightMode.HOLD, FlightMode.OFFBOARD)
+                  and self.land_attempts < 5
+                  and (self.command_task is None or self.command_task.done())):
+                self.land_attempts += 1      # LAND was refused or lost: ask again
+                self.event(f"vehicle still in {mode_name(link.flight_mode)}: PX4 LAND again")
+                self.start_command(link.land())
             elif stage_t > fc.landed_timeout_s:
                 self.outcome = (self.outcome or "aborted") + "; landing not confirmed"
                 self.event("landing not confirmed in time")
@@ -647,7 +656,6 @@ class _Flight:
     def status(self, t: float, row: FlightLogRow, state: Any) -> FlightStatus:
         mref = self.mission_ref
         tail = self.solve_ms[-400:]
-        wall = time.monotonic() - self.wall_start_s
         return FlightStatus(
             t_s=t, phase=self.phase, stage=self.stage, mode=row.mode, armed=self.link.armed,
             link=("connected" if self.link.telemetry_age_s() < 0.5 else
@@ -672,8 +680,6 @@ class _Flight:
             events=tuple(self.events[-5:]))
 
     def stats(self) -> LoopStats:
-        t = self.now()
-        wall = time.monotonic() - self.wall_start_s
         return LoopStats(
             steps=self.steps,
             rate_hz=1e3 / _percentile(self.periods_ms, 50) if self.periods_ms else math.nan,

@@ -8,7 +8,6 @@ clock, so every timeout and control period is the one a real-time flight would s
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import socket
 import threading
 import time

@@ -346,8 +346,20 @@ class _Flight:
                 status = "idle"
             else:
                 horizon = self.horizon(t, state)
-                out, solve_ms = await self.loop.run_in_executor(
+                solve = self.loop.run_in_executor(
                     self.solver, _timed_step, self.controller, state.x, horizon, self.u_prev)
+                # The watchdog stops the stream long before this; the limit only keeps the loop
+                # itself going (to hold and land) if a solve never returns.
+                limit_wall_s = max(1.0, 4.0 * self.cfg.safety.setpoint_timeout_s
+                                   * self.clock.wall_per_clock_s())
+                try:
+                    out, solve_ms = await asyncio.wait_for(asyncio.shield(solve), limit_wall_s)
+                except asyncio.TimeoutError:
+                    self.trip = self.trip or f"controller did not return within {limit_wall_s:.1f} s"
+                    self.steps += 1
+                    self.write_row(t, state, np.full(6, math.nan), yaw, wp, u, None, None,
+                                   math.nan, age_ms, True, period_ms, False, "solve timeout")
+                    return
                 u = out.u
                 status = out.status
                 self.fallbacks += int(out.fallback)

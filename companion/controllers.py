@@ -95,15 +95,27 @@ def reference_rows(reference: np.ndarray, count: int) -> np.ndarray:
 
 
 def clip_input(u: np.ndarray, u_prev: np.ndarray, tuning: Tuning) -> np.ndarray:
-    """``u`` clipped to the rate band around ``u_prev`` (over control_dt_s) and then to the bounds."""
+    """``u`` clipped to the rate band around ``u_prev`` (over control_dt_s) and the bounds, then
+    ``dc`` lowered as far as the thrust/tilt coupling requires (the rotors' limit wins)."""
     lo, hi = first_move_bounds(u_prev, tuning)
-    return np.clip(np.nan_to_num(u, nan=0.0), lo, hi)
+    u = np.clip(np.nan_to_num(u, nan=0.0), lo, hi)
+    return limit_thrust_for_tilt(u, tuning)
+
+
+def limit_thrust_for_tilt(u: np.ndarray, tuning: Tuning) -> np.ndarray:
+    """``u`` with ``dc <= n T_max - m g - a (|roll| + |pitch|)`` (see Tuning.input_polytope)."""
+    a = tuning.thrust_tilt_coupling_n_per_rad
+    top = tuning.thrust_usable_n - tuning.weight_n
+    u = np.array(u, dtype=float)
+    u[2] = min(u[2], top - a * (abs(u[0]) + abs(u[1])))
+    return u
 
 
 def first_move_bounds(u_prev: np.ndarray, tuning: Tuning) -> tuple[np.ndarray, np.ndarray]:
     """Bounds on the next input: the input bounds intersected with the rate band around
-    ``u_prev`` (itself clipped into the bounds, so the band is never empty)."""
+    ``u_prev``, itself first brought inside the bounds and the thrust/tilt coupling, so the band
+    always holds an admissible input (the QP stays feasible)."""
     u_min, u_max = tuning.u_min, tuning.u_max
-    anchor = np.clip(u_prev, u_min, u_max)
+    anchor = limit_thrust_for_tilt(np.clip(u_prev, u_min, u_max), tuning)
     du = tuning.u_rate_max_per_s * tuning.control_dt_s
     return np.maximum(u_min, anchor - du), np.minimum(u_max, anchor + du)

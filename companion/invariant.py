@@ -74,11 +74,12 @@ class Polytope:
 def closed_loop_constraints(
     k: np.ndarray, a_cl: np.ndarray, x_max: np.ndarray, u_min: np.ndarray, u_max: np.ndarray,
     du_max: np.ndarray, u_s: np.ndarray | None = None,
+    u_polytope: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Constraints ``F dx <= f`` on a deviation for the closed loop ``u = u_s - K dx``.
 
-    |x| <= x_max (about a steady state at the origin), u_min <= u <= u_max and
-    |u+ - u| = |K (A_cl - I) dx| <= du_max (per step).
+    |x| <= x_max (about a steady state at the origin), u_min <= u <= u_max, the extra input
+    half-spaces ``G u <= g`` of ``u_polytope`` and |u+ - u| = |K (A_cl - I) dx| <= du_max.
     """
     n = a_cl.shape[0]
     u_s = np.zeros(k.shape[0]) if u_s is None else np.asarray(u_s, float)
@@ -86,6 +87,10 @@ def closed_loop_constraints(
     rate = k @ (a_cl - eye)
     f_mat = np.vstack([eye, -eye, -k, k, rate, -rate])
     f_vec = np.concatenate([x_max, x_max, u_max - u_s, u_s - u_min, du_max, du_max])
+    if u_polytope is not None:
+        g_mat, g_vec = u_polytope
+        f_mat = np.vstack([f_mat, -g_mat @ k])
+        f_vec = np.concatenate([f_vec, g_vec - g_mat @ u_s])
     return f_mat, f_vec
 
 

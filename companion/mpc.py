@@ -5,7 +5,7 @@ Decision vector ``z = [x_0 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N, s_T]``:
     min  sum_{k<N} (x_k - xs_k)' Q (x_k - xs_k) + (u_k - us_k)' R (u_k - us_k)
          + (x_N - xs_N)' P_inf (x_N - xs_N) + rho_x sum_k s_k + rho_T s_T        (halved for OSQP)
     s.t. x_0 = x(t);  x_{k+1} = A x_k + B u_k + Bd d                  (d = 0 without observer)
-         u_min <= u_k <= u_max                                          (hard)
+         u_min <= u_k <= u_max,  G u_k <= g (thrust/tilt coupling)      (hard)
          |u_0 - u_prev| <= rate * control_dt_s;  |u_{k+1} - u_k| <= rate * ts_s   (hard)
          |x_k| <= x_max + s_k,  s_k >= 0,  k = 1..N                     (soft, exact penalty)
          H (x_N - xs_N) <= h + s_T;  |u_s - K (x_N - xs_N) - u_{N-1}| <= rate * ts_s + s_T
@@ -23,7 +23,8 @@ import osqp
 import scipy.sparse as sp
 
 from companion.baselines import saturated_lqr
-from companion.controllers import ControlOutput, check_step_inputs, first_move_bounds, reference_rows
+from companion.controllers import (ControlOutput, check_step_inputs, first_move_bounds, limit_thrust_for_tilt,
+                                   reference_rows)
 from companion.invariant import (Polytope, cached_maximal_invariant_set, closed_loop_constraints, lqr,
                                  InvariantSetError)
 from companion.model import INPUT_SIZE as NU, STATE_SIZE as NX, linear_model
@@ -59,7 +60,7 @@ class MpcController:
         if tuning.terminal_set != "none":
             f_mat, f_vec = closed_loop_constraints(
                 self.lqr.k, self.lqr.a_cl, tuning.x_max, tuning.u_min, tuning.u_max,
-                tuning.u_rate_max_per_s * tuning.ts_s)
+                tuning.u_rate_max_per_s * tuning.ts_s, u_polytope=tuning.input_polytope)
             try:
                 self.terminal_set = cached_maximal_invariant_set(self.lqr.a_cl, f_mat, f_vec)
             except InvariantSetError as exc:
@@ -107,6 +108,9 @@ class MpcController:
         # input bounds (row block of u_0 also carries the first-move rate bound)
         self._row_u = sum(m.shape[0] for m in rows)
         add(sel(self._iu, NU * n), np.tile(t.u_min, n), np.tile(t.u_max, n))
+        # what the rotors can do: thrust/tilt coupling G u_k <= g at every stage
+        g_mat, g_vec = t.input_polytope
+        add(sp.kron(sp.eye(n), sp.csr_matrix(g_mat)) @ sel(self._iu, NU * n), -_INF, np.tile(g_vec, n))
         # input rate between predicted moves
         du = t.u_rate_max_per_s * t.ts_s
         if n > 1:
@@ -232,7 +236,7 @@ class MpcController:
                 or not np.all(np.isfinite(res.x)):
             return self._fallback(x, x_s, u_s, u_prev, res.info.status, iterations, disturbance)
         lo, hi = first_move_bounds(u_prev, self.tuning)
-        u = np.clip(res.x[self._iu:self._iu + NU], lo, hi)
+        u = limit_thrust_for_tilt(np.clip(res.x[self._iu:self._iu + NU], lo, hi), self.tuning)
         status = "optimal" if status_val == _S.OSQP_SOLVED else "optimal-inaccurate"
         if relaxed:
             status = "relaxed: terminal set unreachable"

@@ -45,6 +45,9 @@ class Tuning:
     """Number of rotors."""
     rotor_thrust_max_n: float = 5.0
     """Maximum thrust of one rotor (N)."""
+    thrust_usable_fraction: float = 0.8
+    """Fraction of the rotors' total maximum thrust the position controller may ask for; the
+    rest is headroom for the attitude loop (a saturated mixer sacrifices collective thrust)."""
 
     # [model]
     ts_s: float = 0.1
@@ -93,7 +96,7 @@ class Tuning:
     """Velocity measurement noise std (m/s)."""
     observer_accel_noise_mps2: float = 0.2
     """Unmodelled acceleration noise std entering the velocity (m/s^2)."""
-    observer_disturbance_rate_mps3: float = 1.0
+    observer_disturbance_rate_mps3: float = 0.2
     """Random-walk rate of the acceleration disturbance (m/s^3, std per sqrt(s))."""
 
     # [solver]
@@ -156,6 +159,11 @@ class Tuning:
         return self.mass_kg * GRAVITY_MPS2
 
     @property
+    def thrust_usable_n(self) -> float:
+        """Total thrust the position controller may use, ``fraction * n * T_max`` (N)."""
+        return self.thrust_usable_fraction * self.rotor_count * self.rotor_thrust_max_n
+
+    @property
     def model_hover_thrust_norm(self) -> float:
         """Hover thrust implied by the vehicle fields, m g / (n T_max); PX4 calls it MPC_THR_HOVER."""
         return self.weight_n / (self.rotor_count * self.rotor_thrust_max_n)
@@ -170,8 +178,25 @@ class Tuning:
     def u_max(self) -> np.ndarray:
         """Upper input bounds (roll_rad, pitch_rad, dc_n)."""
         tilt = math.radians(self.tilt_abs_max_deg)
-        dc_top = self.rotor_count * self.rotor_thrust_max_n - self.weight_n
-        return np.array([tilt, tilt, min(self.dc_abs_max_n, dc_top)])
+        return np.array([tilt, tilt, min(self.dc_abs_max_n, self.thrust_usable_n - self.weight_n)])
+
+    @property
+    def thrust_tilt_coupling_n_per_rad(self) -> float:
+        """Slope ``a`` of the coupling ``dc + a (|roll| + |pitch|) <= T_usable - m g`` (N/rad).
+
+        The rotors' total thrust ``(m g + dc) / (cos roll cos pitch)`` must not exceed
+        ``T_usable``; the chord through zero tilt and one axis at ``tilt_abs_max_deg`` lies below
+        that concave limit everywhere in the tilt box, so these four half-spaces are a safe
+        linear inner approximation of what the vehicle can do."""
+        tilt = math.radians(self.tilt_abs_max_deg)
+        return self.thrust_usable_n * (1.0 - math.cos(tilt)) / tilt
+
+    @property
+    def input_polytope(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(G, g)``: the thrust/tilt coupling rows ``G u <= g`` on top of the input box."""
+        a = self.thrust_tilt_coupling_n_per_rad
+        g_mat = np.array([[sr * a, sp * a, 1.0] for sr in (1.0, -1.0) for sp in (1.0, -1.0)])
+        return g_mat, np.full(4, self.thrust_usable_n - self.weight_n)
 
     @property
     def u_rate_max_per_s(self) -> np.ndarray:
@@ -187,7 +212,7 @@ class Tuning:
 
 # Which TOML table each field lives in.
 _TABLES: dict[str, tuple[str, ...]] = {
-    "vehicle": ("mass_kg", "rotor_count", "rotor_thrust_max_n"),
+    "vehicle": ("mass_kg", "rotor_count", "rotor_thrust_max_n", "thrust_usable_fraction"),
     "model": ("ts_s", "control_dt_s", "discretisation"),
     "mpc": ("horizon_steps", "state_cost_q", "input_cost_r", "terminal_set",
             "state_slack_penalty", "terminal_slack_penalty", "reference_distance_max_m"),
@@ -248,9 +273,11 @@ def _validate(t: Tuning) -> None:
         raise _fail("discretisation", f"expected one of {DISCRETISATIONS}, got {t.discretisation!r}")
     if t.tilt_abs_max_deg >= 90.0:
         raise _fail("tilt_abs_max_deg", f"must be < 90, got {t.tilt_abs_max_deg}")
-    if t.rotor_count * t.rotor_thrust_max_n <= t.weight_n:
-        raise _fail("rotor_thrust_max_n", f"{t.rotor_count} x {t.rotor_thrust_max_n} N cannot lift "
-                    f"{t.mass_kg} kg ({t.weight_n:.2f} N)")
+    if not 0.0 < t.thrust_usable_fraction <= 1.0:
+        raise _fail("thrust_usable_fraction", f"must be in (0, 1], got {t.thrust_usable_fraction!r}")
+    if t.thrust_usable_n <= t.weight_n:
+        raise _fail("rotor_thrust_max_n", f"{t.thrust_usable_fraction:g} x {t.rotor_count} x "
+                    f"{t.rotor_thrust_max_n} N cannot lift {t.mass_kg} kg ({t.weight_n:.2f} N)")
     _check_cost("state_cost_q", t.state_cost_q, 6, definite=False)
     _check_cost("input_cost_r", t.input_cost_r, 3, definite=True)
 

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from companion.baselines import LqrController, PidController, _acceleration_to_input
 from companion.model import GRAVITY_MPS2
@@ -28,7 +29,9 @@ def test_pid_integrator_is_held_while_saturated():
     assert abs(pid._vel_int[2]) <= GRAVITY_MPS2 + 1e-12
     # tracking anti-windup keeps the horizontal integral near what the saturated output produces
     assert abs(pid._vel_int[0]) < 2 * GRAVITY_MPS2 * math.tan(math.radians(t.tilt_abs_max_deg))
-    assert u[1] == -math.radians(t.tilt_abs_max_deg) and u[2] == t.u_max[2]
+    tilt = math.radians(t.tilt_abs_max_deg)
+    assert u[1] == -tilt  # full tilt north, and the most thrust the rotors leave at that tilt
+    assert u[2] == pytest.approx(t.thrust_usable_n - t.weight_n - t.thrust_tilt_coupling_n_per_rad * (abs(u[0]) + tilt))
 
 
 def test_pid_reset_and_lqr_law():

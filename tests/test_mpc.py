@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import solve_discrete_are
 
-from companion.controllers import make_controller
+from companion.controllers import limit_thrust_for_tilt, make_controller
 from companion.invariant import CACHE_ENV_VAR
 from companion.model import linear_model
 from companion.mpc import MpcController
@@ -26,7 +26,7 @@ def _cache(tmp_path_factory):
 def unconstrained(**changes) -> Tuning:
     return dataclasses.replace(
         Tuning(), control_dt_s=0.1, terminal_set="none", pos_abs_max_m=1e6, vel_abs_max_mps=1e6,
-        tilt_abs_max_deg=89.0, dc_abs_max_n=1e6, rotor_thrust_max_n=1e6, tilt_rate_max_degps=1e8,
+        tilt_abs_max_deg=60.0, dc_abs_max_n=1e6, rotor_thrust_max_n=50.0, tilt_rate_max_degps=1e8,
         dc_rate_max_nps=1e8, osqp_eps_abs=1e-9, osqp_eps_rel=1e-9, osqp_max_iter=200000,
         osqp_polish=True, time_budget_s=5.0, **changes)
 
@@ -133,6 +133,8 @@ def test_every_output_is_finite_and_inside_the_input_bounds(controllers, name, p
         out = controller.step(x, np.array(ref), u)
         assert out.u.shape == (3,) and np.all(np.isfinite(out.u))
         assert np.all(out.u >= t.u_min - 1e-12) and np.all(out.u <= t.u_max + 1e-12)
-        anchor = np.clip(u, t.u_min, t.u_max)
+        g_mat, g_vec = t.input_polytope
+        assert np.all(g_mat @ out.u <= g_vec + 1e-9)  # thrust/tilt coupling
+        anchor = limit_thrust_for_tilt(np.clip(u, t.u_min, t.u_max), t)
         assert np.all(np.abs(out.u - anchor) <= t.u_rate_max_per_s * t.control_dt_s + 1e-9)
         u = out.u

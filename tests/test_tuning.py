@@ -2,6 +2,8 @@
 
 import dataclasses
 
+import numpy as np
+
 import pytest
 
 from companion.invariant import CACHE_ENV_VAR
@@ -74,3 +76,15 @@ def test_unreachable_terminal_set_is_rejected():
 def test_unknown_profile_or_missing_file():
     with pytest.raises(TuningError, match="no such tuning file"):
         load_tuning("no-such-profile")
+
+
+def test_thrust_tilt_coupling_is_inside_what_the_rotors_can_do():
+    t = Tuning()
+    g_mat, g_vec = t.input_polytope
+    rng = np.random.default_rng(0)
+    tilt = np.radians(t.tilt_abs_max_deg)
+    for roll, pitch in rng.uniform(-tilt, tilt, size=(2000, 2)):
+        dc_max = np.min((g_vec - g_mat[:, :2] @ [roll, pitch]) / g_mat[:, 2])  # largest admissible dc
+        total = (t.weight_n + dc_max) / (np.cos(roll) * np.cos(pitch))
+        assert total <= t.thrust_usable_n + 1e-9
+    assert np.min(g_vec) == pytest.approx(t.u_max[2])  # no loss at zero tilt

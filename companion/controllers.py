@@ -7,6 +7,7 @@ always finite and inside the input bounds of the tuning. ``step`` is called once
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -96,14 +97,23 @@ def reference_rows(reference: np.ndarray, count: int) -> np.ndarray:
 
 def clip_input(u: np.ndarray, u_prev: np.ndarray, tuning: Tuning) -> np.ndarray:
     """``u`` clipped to the rate band around ``u_prev`` (over control_dt_s) and the bounds, then
-    ``dc`` lowered as far as the thrust/tilt coupling requires (the rotors' limit wins)."""
+    brought inside the thrust/tilt coupling by reducing the tilt first, as far as the rate band
+    allows (vertical control has priority, as in PX4's position controller), then the thrust."""
     lo, hi = first_move_bounds(u_prev, tuning)
     u = np.clip(np.nan_to_num(u, nan=0.0), lo, hi)
+    a = tuning.thrust_tilt_coupling_n_per_rad
+    top = tuning.thrust_usable_n - tuning.weight_n
+    tilt_sum = abs(u[0]) + abs(u[1])
+    # keep a horizontal margin of up to one axis at full tilt (PX4's MPC_THR_XY_MARG idea)
+    u[2] = max(min(u[2], top - a * min(tilt_sum, math.radians(tuning.tilt_abs_max_deg))), lo[2])
+    tilt_room = (top - u[2]) / a
+    if tilt_sum > tilt_room:
+        u[:2] = np.clip(u[:2] * max(tilt_room, 0.0) / tilt_sum, lo[:2], hi[:2])
     return limit_thrust_for_tilt(u, tuning)
 
 
 def limit_thrust_for_tilt(u: np.ndarray, tuning: Tuning) -> np.ndarray:
-    """``u`` with ``dc <= n T_max - m g - a (|roll| + |pitch|)`` (see Tuning.input_polytope)."""
+    """``u`` with ``dc <= T_usable - m g - a (|roll| + |pitch|)`` (see Tuning.input_polytope)."""
     a = tuning.thrust_tilt_coupling_n_per_rad
     top = tuning.thrust_usable_n - tuning.weight_n
     u = np.array(u, dtype=float)

@@ -30,8 +30,9 @@ def test_pid_integrator_is_held_while_saturated():
     # tracking anti-windup keeps the horizontal integral near what the saturated output produces
     assert abs(pid._vel_int[0]) < 2 * GRAVITY_MPS2 * math.tan(math.radians(t.tilt_abs_max_deg))
     tilt = math.radians(t.tilt_abs_max_deg)
-    assert u[1] == -tilt  # full tilt north, and the most thrust the rotors leave at that tilt
-    assert u[2] == pytest.approx(t.thrust_usable_n - t.weight_n - t.thrust_tilt_coupling_n_per_rad * (abs(u[0]) + tilt))
+    # full tilt north kept as the horizontal margin, and the most thrust the rotors leave at that tilt
+    assert u[1] == pytest.approx(-tilt) and u[0] == pytest.approx(0.0, abs=1e-9)
+    assert u[2] == pytest.approx(t.thrust_usable_n - t.weight_n - t.thrust_tilt_coupling_n_per_rad * tilt)
 
 
 def test_pid_reset_and_lqr_law():

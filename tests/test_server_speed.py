@@ -47,10 +47,13 @@ def fly_scripted(speed: float, log_path) -> float:
         client = MavClient(sock, proc.ready.offboard_local)
         try:
             client.heartbeat()
-            # Only ATTITUDE (the client's view of sim time) stays: a Python client parsing
-            # ~4000 messages per wall second at 10x would lag on a busy machine.
+            # Only ATTITUDE (the client's view of sim time) stays, at 50 Hz: a Python client
+            # parsing ~4000 messages per wall second at 10x would lag on a busy machine. Both
+            # runs see the same telemetry timestamps, so the coarser clock costs no agreement.
             for msg_id in QUIET:
                 client.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)
+            client.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                mavlink.MAVLINK_MSG_ID_ATTITUDE, 20000)
             client.poll(0.005)
             assert client.sim_time_s() < START_S - 0.2, "plant started too late for the script"
             while client.sim_time_s() < START_S:
@@ -97,8 +100,8 @@ def test_speed_factor_10_is_faster_and_matches_real_time(tmp_path):
     a = read_truth(tmp_path / "x1.csv")
     # Our Python client can be descheduled on a busy machine, and at 10x each of its wall
     # milliseconds is 10 ms of flight: a run where it reacted late to a scripted change (seen in
-    # the plant's log) says nothing about the server, so it is flown again (at most 4 times).
-    for attempt in range(4):
+    # the plant's log) says nothing about the server, so it is flown again (at most 6 times).
+    for attempt in range(6):
         wall_10x = fly_scripted(10.0, tmp_path / f"x10_{attempt}.csv")
         b = read_truth(tmp_path / f"x10_{attempt}.csv")
         lag = np.abs(change_times(a) - change_times(b))

@@ -200,7 +200,15 @@ class MpcController:
         """Forget the observer estimate and the warm start."""
         if self._observer is not None:
             self._observer.reset()
+        self._last_solution: tuple[np.ndarray, np.ndarray] | None = None
         self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._l.size))
+
+    def _warm_start_from_last_solution(self) -> None:
+        """Restart OSQP from the last converged solution (or zeros), not from a failed run."""
+        if self._last_solution is None:
+            self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._l.size))
+        else:
+            self._solver.warm_start(x=self._last_solution[0], y=self._last_solution[1])
 
     def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
         """Solve the CFTOC from ``x`` towards ``reference`` (rows at ``t + k ts_s``)."""
@@ -222,8 +230,10 @@ class MpcController:
             res = self._solver.solve(raise_error=False)
             status_val, iterations = res.info.status_val, res.info.iter
             relaxed = False
+            hard_status = res.info.status
             if status_val in _RELAXABLE and self.terminal_set is not None and self.tuning.terminal_set == "hard":
                 self._set_terminal_slack_upper(_INF)
+                self._warm_start_from_last_solution()  # not from the failed attempt's iterates
                 try:
                     res = self._solver.solve(raise_error=False)
                 finally:
@@ -231,15 +241,18 @@ class MpcController:
                 status_val, iterations = res.info.status_val, iterations + res.info.iter
                 relaxed = True
         except Exception as exc:  # OSQP raises on internal errors: never let them reach the loop
+            self._warm_start_from_last_solution()
             return self._fallback(x, x_s, u_s, u_prev, f"solver error {exc!r}", 0, disturbance)
         if status_val not in (_S.OSQP_SOLVED, _S.OSQP_SOLVED_INACCURATE) or res.x is None \
                 or not np.all(np.isfinite(res.x)):
+            self._warm_start_from_last_solution()
             return self._fallback(x, x_s, u_s, u_prev, res.info.status, iterations, disturbance)
+        self._last_solution = (res.x.copy(), res.y.copy())
         lo, hi = first_move_bounds(u_prev, self.tuning)
         u = limit_thrust_for_tilt(np.clip(res.x[self._iu:self._iu + NU], lo, hi), self.tuning)
         status = "optimal" if status_val == _S.OSQP_SOLVED else "optimal-inaccurate"
         if relaxed:
-            status = "relaxed: terminal set unreachable"
+            status = f"relaxed: terminal set ({hard_status})"
         return ControlOutput(u=u, status=status, fallback=False, iterations=int(iterations),
                              predicted_x=res.x[:NX * (n + 1)].reshape(n + 1, NX).copy(),
                              disturbance_mps2=disturbance)

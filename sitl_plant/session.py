@@ -84,6 +84,7 @@ ACTION_DISARM = 7
 
 SUPERVISION_PERIOD_S = 0.02   # commander-style checks (take-off done, landed, disarm) at 50 Hz
 TAKEOFF_DONE_MARGIN_M = 0.2   # take-off is complete within this of the target height
+LANDED_THRUST_FRACTION = 0.3  # auto-disarm on landing needs thrust below this x hover
 RTL_ARRIVAL_RADIUS_M = 0.5    # RTL starts to land within this of home (horizontally)
 SETPOINT_WARNING_PERIOD_S = 1.0
 QUATERNION_NORM_TOLERANCE = 0.1
@@ -523,13 +524,20 @@ class PlantSession:
             landed_for = now - self._landed_since_s
             disarm_land = float(self.params.get("COM_DISARM_LAND"))
             disarm_preflight = float(self.params.get("COM_DISARM_PRFLT"))
-            if self._taken_off_since_arming and disarm_land > 0 and landed_for >= disarm_land:
+            if (self._taken_off_since_arming and disarm_land > 0 and landed_for >= disarm_land
+                    and self._low_thrust()):
                 self._disarm(now, "Disarmed by landing")
             elif (not self._taken_off_since_arming and disarm_preflight > 0
                   and now - max(self._armed_at_s, self._landed_since_s) >= disarm_preflight):
                 self._disarm(now, "Disarmed by auto preflight disarming")
             elif self._taken_off_since_arming and self.mode.holds_position and not self._hold_on_ground:
                 self._apply_mode(now)  # a hold that reached the ground idles there
+
+    def _low_thrust(self) -> bool:
+        """PX4's land detector only calls it landed at low collective thrust (a vehicle pressed
+        onto the ground at hover thrust is not landed): below 30 % of MPC_THR_HOVER here."""
+        _, thrust = self.plant.attitude_target
+        return float(thrust) <= LANDED_THRUST_FRACTION * float(self.params.get("MPC_THR_HOVER"))
 
     def _offboard_lost(self, now: float) -> None:
         action = int(self.params.get("COM_OBL_RC_ACT"))

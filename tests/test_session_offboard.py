@@ -186,3 +186,13 @@ def test_position_setpoints_are_not_flown_and_not_a_sign_of_life():
     assert d.session.counters.unsupported_setpoints == 30
     assert d.set_mode(OFFBOARD_MAIN)[-1] == TEMP_REJECTED
     assert any("not supported" in m.text for m in d.messages("STATUSTEXT", link="offboard"))
+
+
+def test_landing_in_offboard_disarms_only_at_low_thrust():
+    d = SessionDriver(make_session())
+    _fly_offboard(d, thrust=0.6, climb_until=2.2)
+    d.stream_setpoints(until=7.0, rate_hz=20, thrust=0.40)  # sink back to the ground, still pushing
+    s = d.session
+    assert s.plant.landed and s.armed  # touched down, thrust near hover: not "landed" for PX4
+    d.stream_setpoints(until=10.0, rate_hz=20, thrust=0.05)
+    assert not s.armed  # low thrust on the ground for COM_DISARM_LAND: disarmed by landing

@@ -102,7 +102,11 @@ def paper_wind_force_n(case: str, t_s: float, rng: np.random.Generator) -> np.nd
 
 
 def paper_manoeuvre(tuning: Tuning, name: str, wind: str, seconds: float = 5.0, seed: int = 0) -> dict:
-    """Hover at the origin -> (1, 1, 1) m on the linear plant: rise time, overshoot, final error."""
+    """Hover at the origin -> (1, 1, 1) m on the linear plant: rise time, overshoot, final error.
+
+    The solver's wall-time budget is raised to 1 s so that the figures describe the control law,
+    not the machine's load (the solve-time figures are the other table's)."""
+    tuning = dataclasses.replace(tuning, time_budget_s=max(tuning.time_budget_s, 1.0))
     controller = make_controller(name, tuning)
     plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
     rng = np.random.default_rng(seed)

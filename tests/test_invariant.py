@@ -11,12 +11,16 @@ from companion.model import linear_model
 from companion.tuning import Tuning
 
 
-@pytest.fixture(scope="module")
-def design():
+@pytest.fixture(scope="module", params=["box", "coupled"])
+def design(request):
+    """The per-axis box constraints (decoupled path) and the MPC's own set with the thrust/tilt
+    coupling rows, which tie the three axes together (general 6-D path)."""
     t = Tuning()
     model = linear_model(t.mass_kg, t.ts_s)
     lq = lqr(model.a, model.b, t.q, t.r)
-    f_mat, f_vec = closed_loop_constraints(lq.k, lq.a_cl, t.x_max, t.u_min, t.u_max, t.u_rate_max_per_s * t.ts_s)
+    polytope = t.input_polytope if request.param == "coupled" else None
+    f_mat, f_vec = closed_loop_constraints(lq.k, lq.a_cl, t.x_max, t.u_min, t.u_max, t.u_rate_max_per_s * t.ts_s,
+                                           u_polytope=polytope)
     return t, lq, f_mat, f_vec, decoupled_maximal_invariant_set(lq.a_cl, f_mat, f_vec)
 
 

@@ -49,7 +49,7 @@ __all__ = [
 CONTROLLERS = ("mpc", "mpc-offset-free", "lqr", "pid")
 """Controllers compared, in report order (pid = PX4-style cascaded position controller)."""
 
-DEFAULT_SPEED_FACTOR = 3.0
+DEFAULT_SPEED_FACTOR = 2.0
 """Plant speed factor of the default run (see docs/evaluation.md for why it is faithful)."""
 DEFAULT_JOBS = 2
 """Flights in parallel by default (this project's reference machine has 2 cores)."""
@@ -69,7 +69,7 @@ class Case:
     scenario: str
     """Plant scenario (sitl_plant/scenarios/<name>.toml)."""
     mission: str
-    """Bundled mission name (companion/missions) or one of EVALUATION_MISSIONS."""
+    """Bundled mission name (companion/missions) or "hover-20" (defined here)."""
     profile: str
     """Tuning profile (companion/profiles/<name>.toml)."""
     paper: bool
@@ -86,32 +86,31 @@ CASES: dict[str, Case] = {c.name: c for c in (
          "the paper's gust: 0.5 N square wave on north, east and up, 2.5–3.0 s"),
     Case("paper-gaussian", "paper-gaussian", "paper", "paper", True, "step",
          "the paper's erratic wind: zero-mean Gaussian force, σ = 0.1 N per axis"),
-    Case("breeze-hover", "breeze", "hover-30", "default", False, "hover",
-         "steady 3 m/s breeze through drag; 30 s hover"),
+    Case("breeze-hover", "breeze", "hover-20", "default", False, "hover",
+         "steady 3 m/s breeze through drag; 20 s hover"),
     Case("breeze-waypoints", "breeze", "square", "default", False, "waypoints",
          "steady 3 m/s breeze through drag; 4 m square at 1 m/s"),
-    Case("dryden-light-hover", "dryden-light", "hover-30", "default", False, "hover",
-         "Dryden light turbulence with mean wind; 30 s hover"),
+    Case("dryden-light-hover", "dryden-light", "hover-20", "default", False, "hover",
+         "Dryden light turbulence with mean wind; 20 s hover"),
     Case("dryden-light-waypoints", "dryden-light", "square", "default", False, "waypoints",
          "Dryden light turbulence with mean wind; 4 m square at 1 m/s"),
-    Case("dryden-moderate-hover", "dryden-moderate", "hover-30", "default", False, "hover",
-         "Dryden moderate turbulence with mean wind; 30 s hover"),
+    Case("dryden-moderate-hover", "dryden-moderate", "hover-20", "default", False, "hover",
+         "Dryden moderate turbulence with mean wind; 20 s hover"),
     Case("dryden-moderate-waypoints", "dryden-moderate", "square", "default", False,
          "waypoints", "Dryden moderate turbulence with mean wind; 4 m square at 1 m/s"),
 )}
 """The default set, in report order."""
 
-EVALUATION_MISSIONS = {
-    "hover-30": "a 30 s hover 2 m above the takeoff point",
-}
-"""Missions defined here rather than bundled (shorter than the bundled 60 s hover)."""
+HOVER_S = 20.0
+"""Hold of the evaluation's hover: four times the paper's 5 s, a third of the bundled 60 s
+hover (which would not fit the 10-minute budget of the default set)."""
 
 
 def _mission(name: str):
     from companion.mission import Mission, Waypoint, load_mission
-    if name == "hover-30":
-        return Mission(name="hover-30", source="companion.evaluate:hover-30", waypoints=(
-            Waypoint(pos_ned_m=(0.0, 0.0, -2.0), yaw_deg=0.0, hold_s=30.0, speed_mps=0.0),))
+    if name == "hover-20":
+        return Mission(name="hover-20", source="companion.evaluate:hover-20", waypoints=(
+            Waypoint(pos_ned_m=(0.0, 0.0, -2.0), yaw_deg=0.0, hold_s=HOVER_S, speed_mps=0.0),))
     return load_mission(name)
 
 
@@ -228,6 +227,12 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
         out["loop_period_ms_p50"] = out["loop_period_ms_max"] = float("nan")
     out["timing_degraded"] = float(
         out["loop_period_ms_max"] > DEGRADED_PERIOD_RATIO * out["loop_period_ms_p50"])
+    # The force the plant applied over the final second (force-acting winds; 0 for air velocity).
+    final_truth = mission_final_truth_rows(trace, truth)
+    for axis in m.AXES:
+        col = truth[f"wind_force_{axis}_n"]
+        out[f"wind_force_mean_n.{axis}"] = float(np.mean(col[final_truth])) if \
+            final_truth.any() else float("nan")
     loop = m.loop_metrics(flight["vehicle_time_s"], flight["phase"], flight["solve_ms"],
                           flight["state_age_ms"], flight["missed_deadline"], flight["fallback"])
     out.update(loop_rate_hz=loop.rate_hz, solve_ms_p50=loop.solve_ms.p50,
@@ -242,6 +247,33 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
                sp_rejected=float(truth["sp_rejected_count"][-1]) if len(truth) else 0.0,
                failsafe=float(m.any_true(truth["failsafe"])))
     return {k: float(v) for k, v in out.items()}
+
+
+def mission_final_truth_rows(trace, truth, window_s: float = 1.0) -> np.ndarray:
+    """Mask of the ground-truth rows in the last ``window_s`` of the mission."""
+    mission = trace.phase == "mission"
+    if not mission.any():
+        return np.zeros(len(truth), dtype=bool)
+    end = trace.t_s[mission][-1]
+    return mission & (trace.t_s >= end - window_s)
+
+
+def expected_plain_offset_m(profile: str, force_ned_n: Sequence[float]) -> float:
+    """3-D steady offset of a controller without integral action (the MPC near its goal is the
+    LQR u = −K (x − r)) under a constant force: at equilibrium B_c u = −F/m and the position
+    error is −K_pos⁻¹ u (as tests/test_closed_loop.py derives). NaN if it cannot be computed."""
+    try:
+        from companion.invariant import lqr
+        from companion.model import continuous_matrices, linear_model
+        from companion.tuning import load_tuning
+        t = load_tuning(profile)
+        model = linear_model(t.mass_kg, t.ts_s, t.discretisation)  # type: ignore[arg-type]
+        k = lqr(model.a, model.b, t.q, t.r).k
+        bc = continuous_matrices(t.mass_kg)[1][3:]
+        u_eq = np.linalg.solve(bc, -np.asarray(force_ned_n, float) / t.mass_kg)
+        return float(np.linalg.norm(np.linalg.solve(k[:, :3], u_eq)))
+    except Exception:  # a control-core API change must not stop a report
+        return float("nan")
 
 
 # --------------------------------------------------------------------------------------------
@@ -444,9 +476,11 @@ def plan_flights(cases: Sequence[str], controllers: Sequence[str], seeds: Sequen
                  speed_factor: float, checks: Sequence[str]) -> list[FlightSpec]:
     """The flights of an evaluation: every case × controller × seed, then the checks.
 
-    Checks fly the first controller at the first seed again, on the first case of each of the
-    first two kinds selected (the paper's step, then a hover): ``repeat`` at the same speed
-    factor (reproducibility), ``speed-1`` in real time (faithfulness of the speed factor).
+    Checks fly one controller — offset-free MPC if selected (the most sensitive to timing: its
+    observer integrates every delay), else the first — at the first seed again, on the first
+    case of each of the first two kinds selected (the paper's step, then a hover): ``repeat``
+    at the same speed factor (reproducibility), ``speed-1`` in real time (faithfulness of the
+    speed factor).
     """
     specs = [FlightSpec(c, ctl, s, speed_factor) for c in cases for ctl in controllers
              for s in seeds]
@@ -454,20 +488,21 @@ def plan_flights(cases: Sequence[str], controllers: Sequence[str], seeds: Sequen
     for c in cases:
         firsts.setdefault(CASES[c].kind, c)
     check_cases = list(firsts.values())[:2]
+    checked = "mpc-offset-free" if "mpc-offset-free" in controllers else controllers[0]
     for check in checks:
         if check not in ("repeat", "speed-1"):
             raise ValueError(f"unknown check {check!r}")
         for case in check_cases:
             if check == "repeat":
-                specs.append(FlightSpec(case, controllers[0], seeds[0], speed_factor, "repeat"))
+                specs.append(FlightSpec(case, checked, seeds[0], speed_factor, "repeat"))
             elif speed_factor != 1.0:
-                specs.append(FlightSpec(case, controllers[0], seeds[0], 1.0, "speed-1"))
+                specs.append(FlightSpec(case, checked, seeds[0], 1.0, "speed-1"))
     return specs
 
 
 def _expected_wall_s(spec: FlightSpec) -> float:
     """Rough wall time of a flight (for scheduling the longest first)."""
-    sim_s = {"step": 21.0, "hover": 42.0, "waypoints": 41.0}[CASES[spec.case].kind]
+    sim_s = {"step": 21.0, "hover": 12.0 + HOVER_S, "waypoints": 41.0}[CASES[spec.case].kind]
     return sim_s / spec.speed_factor
 
 

@@ -47,8 +47,9 @@ __all__ = [
 
 OFFSET_FREE_SS_GOAL_M = 0.01
 """Offset-free MPC's goal: steady-state error under this, m (1 cm)."""
-OFFSET_KEPT_M = 0.01
-"""A controller 'keeps an offset' at or above this steady-state error, m."""
+OFFSET_KEPT_M = 0.005
+"""A controller 'keeps an offset' at or above this steady-state error, m (5 mm: above the
+run-to-run tolerance of the figure; the paper's 0.1 N gives plain MPC only about 8 mm)."""
 REJECTED_SS_M = 0.10
 """A wind is 'rejected' when the steady-state error is below this, m (the paper's 10 cm)."""
 DRYDEN_RATIO_GOAL = 0.5
@@ -153,11 +154,19 @@ def offset_claim(agg, cases: Sequence[str] = ("paper-constant", "breeze-hover"))
         of = ss.get("mpc-offset-free", float("nan"))
         of_met = of < OFFSET_FREE_SS_GOAL_M
         kept = {ctl: ss[ctl] >= OFFSET_KEPT_M for ctl in ("mpc", "lqr") if ctl in ss}
+        force = [_median(agg, case, next(iter(agg[case])), f"wind_force_mean_n.{a}")
+                 for a in "ned"]
+        expected = float("nan")
+        if all(math.isfinite(f) for f in force) and any(f != 0.0 for f in force):
+            from companion.evaluate import CASES, expected_plain_offset_m
+            expected = expected_plain_offset_m(CASES[case].profile, force)
         rows.append({"case": case, "ss_error_3d_m": ss,
+                     "expected_plain_offset_m": expected,
                      "offset_free_below_1cm": bool(of_met),
                      "others_keep_offset": kept,
                      "met": bool(of_met and kept and all(kept.values()))})
-    return {"goal": "offset-free MPC steady-state error < 1 cm where mpc and lqr keep an offset",
+    return {"goal": "offset-free MPC steady-state error < 1 cm where mpc and lqr keep an offset "
+                    f"(≥ {100 * OFFSET_KEPT_M:g} cm)",
             "rows": rows, "met": bool(rows) and all(r["met"] for r in rows)}
 
 
@@ -388,9 +397,9 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
         for row in oc["rows"]:
             ss = row["ss_error_3d_m"]
             rows.append((row["case"], *(_cm(ss.get(c, math.nan), 2) for c in run.controllers),
-                         _yes(row["met"])))
-        lines += _table(("case", *(f"{c} ss error [cm]" for c in run.controllers), "claim"),
-                        rows)
+                         _cm(row["expected_plain_offset_m"], 2), _yes(row["met"])))
+        lines += _table(("case", *(f"{c} ss error [cm]" for c in run.controllers),
+                         "offset expected without integral action [cm]", "claim"), rows)
         lines += [_offset_explanation(run, agg, oc), ""]
     dr = dryden_ratios(agg)
     lines += ["## Dryden turbulence: RMS relative to pid", "",

@@ -1,9 +1,9 @@
 """`companion evaluate` end to end on a reduced set, over the real link.
 
 Real plant server subprocesses, real UDP on 127.0.0.1 (free ports), real MAVSDK, the real
-`companion.flight.fly`: the paper's constant wind and the breeze hover, plain vs offset-free
-MPC, plus a repeat of one flight per case with the same seed. The claims of issue 6 are asserted on the
-figures the command writes.
+`companion.flight.fly`: the paper's constant wind, plain vs offset-free MPC, plus a repeat of the
+offset-free flight with the same seed. The claims of issue 6 are asserted on the figures the
+command writes (the breeze and Dryden claims need the longer hovers: the default set).
 """
 
 import json
@@ -16,7 +16,7 @@ from companion import evaluate, plot
 from companion.report import CHECK_TOLERANCE
 
 SPEED_FACTOR = evaluate.DEFAULT_SPEED_FACTOR  # the faithful speed of docs/evaluation.md
-CASES = "paper-constant,breeze-hover"
+CASES = "paper-constant"
 CONTROLLERS = "mpc,mpc-offset-free"
 
 
@@ -33,7 +33,7 @@ def evaluation(tmp_path_factory):
 def test_every_flight_landed_and_was_measured_on_ground_truth(evaluation):
     code, out, data = evaluation
     assert code == 0
-    assert len(data["flights"]) == 2 * 2 + 2  # cases x controllers, then a repeat per case
+    assert len(data["flights"]) == 2 + 1  # both controllers, then the repeat
     for f in data["flights"]:
         assert f["outcome"] == "landed", f["run_id"]
         m = f["metrics"]
@@ -49,12 +49,14 @@ def test_every_flight_landed_and_was_measured_on_ground_truth(evaluation):
 def test_offset_free_mpc_removes_the_steady_offset(evaluation):
     _, _, data = evaluation
     claim = data["offset_free_claim"]
-    rows = {r["case"]: r for r in claim["rows"]}
-    assert set(rows) == {"paper-constant", "breeze-hover"}
-    for case, row in rows.items():
-        ss = row["ss_error_3d_m"]
-        assert ss["mpc-offset-free"] < 0.01, (case, ss)
-        assert ss["mpc"] >= 0.01, (case, ss)
+    (row,) = claim["rows"]
+    assert row["case"] == "paper-constant"
+    ss = row["ss_error_3d_m"]
+    # 0.1 N on 1 kg: plain MPC settles where its LQR gain balances the force (about 8 mm).
+    assert 0.005 < row["expected_plain_offset_m"] < 0.01
+    assert ss["mpc-offset-free"] < 0.01, ss
+    assert ss["mpc"] >= 0.005, ss
+    assert ss["mpc"] == pytest.approx(row["expected_plain_offset_m"], rel=0.3)
     assert claim["met"]
 
 
@@ -62,7 +64,7 @@ def test_same_seed_gives_the_same_figures(evaluation):
     _, _, data = evaluation
     checks = data["checks"]
     assert [(c["check"], c["case"], c["controller"]) for c in checks] == [
-        ("repeat", "paper-constant", "mpc"), ("repeat", "breeze-hover", "mpc")]
+        ("repeat", "paper-constant", "mpc-offset-free")]
     for check in checks:
         for key, delta in check["delta"].items():
             assert delta is None or delta <= CHECK_TOLERANCE[key], (check["case"], key, delta)
@@ -71,26 +73,33 @@ def test_same_seed_gives_the_same_figures(evaluation):
 def test_report_tables_and_figures(evaluation):
     _, out, data = evaluation
     md = (out / "docs" / "results.md").read_text()
-    assert "### paper-constant" in md and "### breeze-hover" in md
+    assert "### paper-constant" in md
     verdicts = re.findall(r"\| 10–90 % rise time.*\| (\*\*(?:not )?met\*\*) \|", md)
     assert len(verdicts) == 1  # the paper table states it, met or not
     assert f"--speed-factor {SPEED_FACTOR:g}" in md and "## Timing" in md
-    for name in ("fig4a-positions.png", "fig4b-inputs.png", "controllers-paper-constant.png",
-                 "controllers-breeze-hover.png"):
+    for name in ("fig4a-positions.png", "fig4b-inputs.png", "controllers-paper-constant.png"):
         assert (out / "docs" / "figures" / name).read_bytes()[:4] == b"\x89PNG"
     paper = data["paper"]["paper-constant"]
     assert all(math.isfinite(r) for r in paper["rise_time_s"][:2])
 
 
 def test_companion_plot_on_a_real_flight(evaluation, capsys):
-    _, out, _ = evaluation
+    _, out, data = evaluation
     logs = out / "logs"
-    flight = logs / "paper-constant--mpc-offset-free--seed0.flight.csv"
-    truth = logs / "paper-constant--mpc-offset-free--seed0.truth.csv"
+    run_id = "paper-constant--mpc-offset-free--seed0"
     png = out / "flight.png"
-    assert plot.main([str(flight), "--truth", str(truth), "-o", str(png)]) == 0
+    assert plot.main([str(logs / f"{run_id}.flight.csv"), "--truth",
+                      str(logs / f"{run_id}.truth.csv"), "-o", str(png)]) == 0
     text = capsys.readouterr().out
     assert png.read_bytes()[:4] == b"\x89PNG"
-    rows = [ln.split() for ln in text.splitlines() if re.match(r"\s+[ned]\s", ln)]
-    assert [r[0] for r in rows] == ["n", "e", "d"]
-    assert all(float(r[1]) > 0.0 for r in rows)  # a rise time on every axis of the step
+    rows = {ln.split()[0]: ln.split() for ln in text.splitlines() if re.match(r"\s+[ned]\s", ln)}
+    assert list(rows) == ["n", "e", "d"]
+    # What `companion plot` prints is what the evaluation measured on the same logs.
+    (flight,) = [f for f in data["flights"] if f["run_id"] == run_id]
+    for axis, row in rows.items():
+        for printed, key in ((row[1], "rise_time_s"), (row[4], "ss_error_m"), (row[5], "rms_m")):
+            measured = flight["metrics"][f"{key}.{axis}"]
+            if measured is None:
+                assert printed == "—"
+            else:
+                assert float(printed) == pytest.approx(measured, abs=0.006)

@@ -2,18 +2,22 @@
 
 The 10x run must take a fraction of the wall time and give the same ground truth (same seed,
 same setpoint sequence) within a tolerance set by the client's reaction time, which is 10x
-longer in simulated time at 10x.
+longer in simulated time at 10x. And exactly: fed the arrival times a 10x run logged, the pure
+session reproduces that run's ground truth to the log's precision.
 """
 
 from __future__ import annotations
 
+import io
 import math
 import time
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from server_harness import MavClient, PlantProcess, free_udp_port, free_udp_socket, quat_from_euler
+from server_harness import (MavClient, PlantProcess, SessionDriver, free_udp_port,
+                            free_udp_socket, make_session, quat_from_euler)
+from sitl_plant.groundtruth_log import COLUMNS, GroundTruthLog
 from test_server_raw import read_truth
 
 START_S = 1.0  # the script starts at this sim time in both runs (the 10x plant is up by then)
@@ -131,3 +135,55 @@ def test_speed_factor_10_is_faster_and_matches_real_time(tmp_path):
     expected = (FLIGHT_S - START_S) / SETPOINT_PERIOD_S
     for run in (a, b):  # (nearly) every scripted setpoint arrived within the flight
         assert run["sp_rx_count"][:n][upto][-1] >= 0.9 * expected
+
+
+def replay(truth: dict) -> dict:
+    """Fly a logged run again through the pure session: the commands and setpoints arrive at
+    the simulated times the server's log says they did. Returns the replay's columns."""
+    d = SessionDriver(make_session(scenario="paper-gaussian", seed=3))
+    t = truth["t_s"]
+    counts = truth["sp_rx_count"]
+    rows = np.flatnonzero(np.diff(counts, prepend=0) > 0)
+    # Setpoints that arrived within one physics step share the last one's arrival time.
+    arrivals = np.repeat(truth["sp_rx_t_s"][rows], np.diff(counts, prepend=0)[rows].astype(int))
+    sent_at = [START_S]  # the script's own clock, accumulated as fly_scripted does
+    while len(sent_at) < len(arrivals):
+        sent_at.append(sent_at[-1] + SETPOINT_PERIOD_S)
+    events = [(a, k) for k, a in enumerate(arrivals)]
+    # A command shows in the log as the first step after it (a refused one not at all).
+    for what, mask in (("arm", truth["armed"] == 1), ("offboard", truth["mode"] == "OFFBOARD")):
+        hits = np.flatnonzero(mask)
+        if hits.size:
+            events.append((t[hits[0] - 1], what))
+    for at, what in sorted(events, key=lambda e: (e[0], isinstance(e[1], int), e[1])):
+        if at > FLIGHT_S:
+            break
+        d.run_until(at)
+        if what == "arm":
+            d.arm()
+        elif what == "offboard":
+            d.set_mode(6)
+        else:
+            q, thrust = scripted_setpoint(sent_at[what])
+            d.setpoint(q, thrust)
+    d.run_until(FLIGHT_S)
+    out = io.StringIO()
+    log = GroundTruthLog(out, physics_dt_s=0.002)
+    for records, status in d.session.pop_log_batches():
+        log.write_batch(records, status)
+    lines = [line for line in out.getvalue().splitlines() if not line.startswith("#")][1:]
+    rows = [line.split(",") for line in lines]
+    return {name: np.array([r[i] for r in rows], dtype=None if name == "mode" else float)
+            for i, name in enumerate(COLUMNS)}
+
+
+def test_a_10x_run_is_exactly_the_pure_session_fed_the_same_arrivals(tmp_path):
+    fly_scripted(10.0, tmp_path / "x10.csv")
+    logged = read_truth(tmp_path / "x10.csv")
+    again = replay(logged)
+    n = len(again["t_s"])
+    assert n > 2000 and np.array_equal(again["t_s"], logged["t_s"][:n])
+    for name in ("pos_n_m", "pos_e_m", "pos_d_m", "roll_rad", "pitch_rad", "yaw_rad",
+                 "wind_force_e_n", "sp_thrust_norm", "rotor1_n", "sp_rx_count"):
+        assert np.abs(again[name] - logged[name][:n]).max() <= 2e-6, name
+    assert np.array_equal(again["mode"], logged["mode"][:n])

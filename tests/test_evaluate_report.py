@@ -101,3 +101,44 @@ def test_a_stalled_control_loop_marks_the_flight_degraded(tmp_path):
     stalled.write_text("\n".join(lines) + "\n")
     m = evaluate.measure(stalled, truth)
     assert m["loop_period_ms_max"] == 250.0 and m["timing_degraded"] == 1.0
+
+
+def test_several_seeds_show_mean_and_spread(tmp_path):
+    results = [_result(tmp_path, "paper-constant", ctl, seed, extra=0.01 * seed)
+               for ctl in ("mpc", "mpc-offset-free") for seed in (0, 1)]
+    run = report.EvaluationRun(
+        command="companion evaluate --seeds 2", speed_factor=2.0, jobs=2, seeds=[0, 1],
+        cases=["paper-constant"], controllers=["mpc", "mpc-offset-free"], wall_s=1.0,
+        results=results)
+    agg = report.aggregate(run)
+    ss = agg["paper-constant"]["mpc-offset-free"]["ss_error_m.n"]
+    assert ss.n == 2 and ss.mean == pytest.approx(0.007, abs=1e-4)
+    assert ss.std == pytest.approx(0.005, abs=1e-4)
+    md = report.render_markdown(run)
+    assert "seeds 0–1 (2)" in md and " ± " in md
+    assert "--seed 0 --seeds 2" in md
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--case", "nope"], "unknown case 'nope'"),
+    (["--controller", "mpc,foo"], "unknown controller 'foo'"),
+])
+def test_unknown_names_are_refused_before_flying(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        evaluate.main(argv + ["--out", "unused"])
+    assert message in str(exc.value)
+
+
+def test_the_plan_flies_every_case_controller_and_seed_then_the_checks():
+    specs = evaluate.plan_flights(["paper-gust", "breeze-hover", "dryden-light-waypoints"],
+                                  ["mpc", "mpc-offset-free"], [3, 4], 2.0, ["repeat", "speed-1"])
+    main = [s for s in specs if s.purpose == "main"]
+    assert len(main) == 3 * 2 * 2
+    checks = [(s.purpose, s.case, s.controller, s.seed, s.speed_factor) for s in specs
+              if s.purpose != "main"]
+    assert checks == [("repeat", "paper-gust", "mpc-offset-free", 3, 2.0),
+                      ("repeat", "breeze-hover", "mpc-offset-free", 3, 2.0),
+                      ("speed-1", "paper-gust", "mpc-offset-free", 3, 1.0),
+                      ("speed-1", "breeze-hover", "mpc-offset-free", 3, 1.0)]
+    assert specs[-1].command() == ("companion evaluate --case breeze-hover --controller "
+                                   "mpc-offset-free --seed 3 --speed-factor 1")

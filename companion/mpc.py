@@ -38,6 +38,9 @@ _OSQP_FIXED_SETTINGS = dict(adaptive_rho=True, adaptive_rho_interval=25)
 """OSQP settings that are not tuning parameters (fixed interval: deterministic iterations)."""
 _RELAXABLE = (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE, _S.OSQP_TIME_LIMIT_REACHED,
               _S.OSQP_MAX_ITER_REACHED)  # a hard terminal set then gets a second, relaxed solve
+COUPLED_STAGES = 1
+"""Stages whose input carries the thrust/tilt coupling rows: the applied move always does; later
+predicted moves keep only the box (the rows slow ADMM down several-fold when active)."""
 REACHABILITY_STEP_M = 1.0
 """A hard terminal set must be reachable from rest this far from the reference (m, per axis)."""
 
@@ -108,9 +111,12 @@ class MpcController:
         # input bounds (row block of u_0 also carries the first-move rate bound)
         self._row_u = sum(m.shape[0] for m in rows)
         add(sel(self._iu, NU * n), np.tile(t.u_min, n), np.tile(t.u_max, n))
-        # what the rotors can do: thrust/tilt coupling G u_k <= g at every stage
+        # what the rotors can do: thrust/tilt coupling G u_k <= g on the first COUPLED_STAGES moves
         g_mat, g_vec = t.input_polytope
-        add(sp.kron(sp.eye(n), sp.csr_matrix(g_mat)) @ sel(self._iu, NU * n), -_INF, np.tile(g_vec, n))
+        norms = np.linalg.norm(g_mat, axis=1)
+        g_mat, g_vec = g_mat / norms[:, None], g_vec / norms  # unit rows: better scaled for OSQP
+        k_c = min(n, COUPLED_STAGES)
+        add(sp.kron(sp.eye(k_c), sp.csr_matrix(g_mat)) @ sel(self._iu, NU * k_c), -_INF, np.tile(g_vec, k_c))
         # input rate between predicted moves
         du = t.u_rate_max_per_s * t.ts_s
         if n > 1:

@@ -174,8 +174,11 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
     settling_2pct_s, settling_5cm_s, ss_error_m, rms_m, hold_rms_m, max_abs_m; 3-D figures
     rms_3d_m, hold_rms_3d_m, max_3d_m, hold_max_3d_m, hold_std_3d_m, ss_error_3d_m; max_tilt_deg (mission),
     max_tilt_flight_deg (takeoff to landing), final_tilt_deg,
-    tilt_violation_s, vel_violation_s.<axis>; loop figures loop_rate_hz, solve_ms_p50/p99/max,
-    state_age_ms_p50/p99, missed_deadlines, fallbacks, loop_period_ms_p50/max (vehicle ms
+    tilt_violation_s, vel_violation_s.<axis>; inner loop attitude_lag_ms and
+    attitude_error_rms_deg (true attitude against the plant's tracked setpoint, mission);
+    wind_force_mean_n.<axis> (last second); loop figures loop_rate_hz, solve_ms_p50/p99/max,
+    state_age_ms_p50/p99, missed_deadlines, fallbacks, relaxed_steps (terminal set relaxed),
+    loop_period_ms_p50/max (vehicle ms
     between control steps) and timing_degraded (0/1, see DEGRADED_PERIOD_RATIO); link figures sp_interval_ms_p50/p99,
     sp_jitter_ms (std of the inter-arrival time), sp_gap_ms_max, sp_rejected, failsafe (0/1).
     """
@@ -227,6 +230,16 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
         out["loop_period_ms_p50"] = out["loop_period_ms_max"] = float("nan")
     out["timing_degraded"] = float(
         out["loop_period_ms_max"] > DEGRADED_PERIOD_RATIO * out["loop_period_ms_p50"])
+    # The inner loop: how far the true attitude trails the setpoint the plant tracks (the
+    # paper assumes an ideal attitude loop), over the mission.
+    in_mission = trace.phase == "mission"
+    lags, errs = [], []
+    for sp_col, att_col in (("sp_roll_rad", "roll_rad"), ("sp_pitch_rad", "pitch_rad")):
+        sp, att = truth[sp_col][in_mission], truth[att_col][in_mission]
+        lags.append(m.tracking_lag_s(truth["t_s"][in_mission], sp, att))
+        errs.append(float(np.sqrt(np.mean((att - sp) ** 2))) if sp.size else float("nan"))
+    out["attitude_lag_ms"] = 1e3 * float(np.mean(lags))
+    out["attitude_error_rms_deg"] = float(np.degrees(np.sqrt(np.mean(np.square(errs)))))
     # The force the plant applied over the final second (force-acting winds; 0 for air velocity).
     final_truth = mission_final_truth_rows(trace, truth)
     for axis in m.AXES:
@@ -235,6 +248,8 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
             final_truth.any() else float("nan")
     loop = m.loop_metrics(flight["vehicle_time_s"], flight["phase"], flight["solve_ms"],
                           flight["state_age_ms"], flight["missed_deadline"], flight["fallback"])
+    status = flight["status"][controlled]
+    out["relaxed_steps"] = float(np.sum(np.char.startswith(status.astype(str), "relaxed")))
     out.update(loop_rate_hz=loop.rate_hz, solve_ms_p50=loop.solve_ms.p50,
                solve_ms_p99=loop.solve_ms.p99, solve_ms_max=loop.solve_ms.max,
                state_age_ms_p50=loop.state_age_ms.p50, state_age_ms_p99=loop.state_age_ms.p99,

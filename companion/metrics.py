@@ -53,6 +53,7 @@ __all__ = [
     "percentile_stats",
     "loop_rate_hz",
     "interarrival_jitter",
+    "tracking_lag_s",
     "any_true",
     "AXES",
     "Segment",
@@ -379,6 +380,31 @@ def interarrival_jitter(rx_t_s: np.ndarray) -> JitterStats:
         p99_s=float(np.percentile(d, 99)),
         max_s=float(np.max(d)),
     )
+
+
+def tracking_lag_s(t_s: np.ndarray, command: np.ndarray, response: np.ndarray, *,
+                   max_lag_s: float = 0.5) -> float:
+    """Delay that best aligns a response with its command, seconds (0..max_lag_s).
+
+    The lag minimising the mean squared difference between ``response(t)`` and
+    ``command(t − lag)``, over the lags the sampling offers (uniform samples assumed, e.g. the
+    plant's ground truth). Used for the inner loop: how far the true attitude trails the
+    attitude setpoint (the paper assumes no lag at all). NaN for too few samples.
+    """
+    t, c = _check_ty(t_s, command)
+    r = _as_1d("response", response)
+    if t.size < 4 or r.size != t.size:
+        return float("nan")
+    dt = float(np.median(np.diff(t)))
+    if not dt > 0:
+        return float("nan")
+    best, best_cost = float("nan"), float("inf")
+    for k in range(0, min(int(round(max_lag_s / dt)), t.size - 2) + 1):
+        diff = r[k:] - c[: c.size - k]
+        cost = float(np.mean(diff * diff))
+        if cost < best_cost:
+            best, best_cost = k * dt, cost
+    return best
 
 
 def any_true(flags: np.ndarray) -> bool:

@@ -346,6 +346,9 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
                  ""),
                 ("hold RMS 3-D [cm]", "not reported", s("hold_rms_3d_m", scale=100, digits=1),
                  ""),
+                ("attitude loop: lag [ms] / error RMS [deg]", "ideal (assumed)",
+                 f"{s('attitude_lag_ms', digits=0)} / {s('attitude_error_rms_deg', digits=1)}",
+                 ""),
             ]
             lines += _table(("figure", "paper", f"measured ({_seeds_text(run)})", "verdict"),
                             rows)
@@ -421,8 +424,10 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
               f"Per controller over its flights at speed factor {run.speed_factor:g} (solve "
               "and state age are wall milliseconds; the loop rate is per second of vehicle "
               "time; setpoint inter-arrival is measured at the plant, in simulated time, from "
-              "the ground-truth `sp_rx_t_s`, and includes MAVSDK's own 20 Hz re-sends). "
-              "Medians over flights; max and sums over all flights.", ""]
+              "the ground-truth `sp_rx_t_s`, and includes MAVSDK's own 20 Hz re-sends; the attitude "
+              "lag is how far the plant's true attitude trails the setpoint it tracks, over the "
+              "mission — the paper assumes none). Medians over flights; max and sums over all "
+              "flights.", ""]
     rows = []
     for label, rs in _timing_groups(run):
         m = lambda k: stat([r.metrics.get(k, math.nan) for r in rs])  # noqa: E731
@@ -434,12 +439,17 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
                      _num(m("state_age_ms_p50").median, 1),
                      _num(m("sp_interval_ms_p50").median, 1), _num(m("sp_jitter_ms").median, 1),
                      _num(m("sp_gap_ms_max").max, 0), _num(m("loop_period_ms_max").max, 0),
+                     _num(m("attitude_lag_ms").median, 0),
+                     _num(m("attitude_error_rms_deg").median, 1),
+                     str(int(sum(r.metrics.get("relaxed_steps", 0) for r in rs))),
                      str(int(sum(r.metrics.get("timing_degraded", 0) for r in rs))),
                      str(int(sum(r.metrics.get("failsafe", 0) for r in rs)))))
     lines += _table(("controller", "flights", "solve p50 [ms]", "solve p99 [ms]",
                      "solve max [ms]", "loop [Hz]", "missed deadlines", "fallbacks",
                      "state age p50 [ms]", "sp interval p50 [ms]", "sp jitter σ [ms]",
-                     "longest sp gap [ms]", "longest loop period [ms]", "degraded flights",
+                     "longest sp gap [ms]", "longest loop period [ms]",
+                     "attitude lag [ms]", "attitude error RMS [deg]", "relaxed terminal set",
+                     "degraded flights",
                      "failsafes"), rows)
 
     # Checks.

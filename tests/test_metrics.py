@@ -166,6 +166,16 @@ def test_interarrival_jitter_from_a_last_arrival_column():
     assert m.interarrival_jitter(np.zeros(5)).count == 0
 
 
+def test_tracking_lag_finds_a_known_delay():
+    t = np.arange(0.0, 10.0, 0.01)
+    rng = np.random.default_rng(3)
+    command = np.repeat(rng.normal(0.0, 0.3, 100), 10)  # a new level every 0.1 s
+    response = np.concatenate((np.zeros(12), command[:-12]))  # 0.12 s late
+    assert m.tracking_lag_s(t, command, response) == pytest.approx(0.12, abs=1e-9)
+    assert m.tracking_lag_s(t, command, command) == 0.0
+    assert math.isnan(m.tracking_lag_s(t[:2], command[:2], command[:2]))
+
+
 def test_any_true():
     assert m.any_true(np.array([0.0, np.nan, 1.0]))
     assert not m.any_true(np.array([0.0, np.nan]))

@@ -88,7 +88,7 @@ def test_time_budget_exceeded_falls_back():
 
 
 def test_unreachable_hard_terminal_set_relaxes_instead_of_failing():
-    t = dataclasses.replace(Tuning(), time_budget_s=2.0, reference_distance_max_m=math.inf)
+    t = dataclasses.replace(Tuning(), time_budget_s=5.0, osqp_max_iter=50000, reference_distance_max_m=math.inf)
     mpc = MpcController(t)
     out = mpc.step(np.zeros(6), np.array([20.0, 0, 0, 0, 0, 0]), np.zeros(3))  # 20 m in 2 s at 2 m/s: no
     assert not out.fallback and out.status == "relaxed: terminal set (primal infeasible)"

@@ -5,7 +5,7 @@ Decision vector ``z = [x_0 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N, s_T]``:
     min  sum_{k<N} (x_k - xs_k)' Q (x_k - xs_k) + (u_k - us_k)' R (u_k - us_k)
          + (x_N - xs_N)' P_inf (x_N - xs_N) + rho_x sum_k s_k + rho_T s_T        (halved for OSQP)
     s.t. x_0 = x(t);  x_{k+1} = A x_k + B u_k + Bd d                  (d = 0 without observer)
-         u_min <= u_k <= u_max,  G u_k <= g (thrust/tilt coupling)      (hard)
+         u_min <= u_k <= u_max,  G u_0 <= g (thrust/tilt coupling)      (hard)
          |u_0 - u_prev| <= rate * control_dt_s;  |u_{k+1} - u_k| <= rate * ts_s   (hard)
          |x_k| <= x_max + s_k,  s_k >= 0,  k = 1..N                     (soft, exact penalty)
          H (x_N - xs_N) <= h + s_T;  |u_s - K (x_N - xs_N) - u_{N-1}| <= rate * ts_s + s_T

@@ -170,25 +170,39 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
             velocity_limit_mps: float = 2.0) -> dict[str, float]:
     """Flat figures of one flight, measured on the plant's ground truth (and the loop's log).
 
-    Keys: per-axis ``<figure>.<n|e|d>`` for rise_time_s, overshoot_m, overshoot_pct,
-    settling_2pct_s, settling_5cm_s, ss_error_m, rms_m, hold_rms_m, max_abs_m; 3-D figures
-    rms_3d_m, hold_rms_3d_m, max_3d_m, hold_max_3d_m, hold_std_3d_m, ss_error_3d_m; max_tilt_deg (mission),
-    max_tilt_flight_deg (takeoff to landing), final_tilt_deg,
-    tilt_violation_s, vel_violation_s.<axis>; inner loop attitude_lag_ms and
-    attitude_error_rms_deg (true attitude against the plant's tracked setpoint, mission);
-    wind_force_mean_n.<axis> (last second); loop figures loop_rate_hz, solve_ms_p50/p99/max,
-    state_age_ms_p50/p99, missed_deadlines, fallbacks, relaxed_steps (terminal set relaxed),
-    loop_period_ms_p50/max (vehicle ms
-    between control steps) and timing_degraded (0/1, see DEGRADED_PERIOD_RATIO); link figures sp_interval_ms_p50/p99,
-    sp_jitter_ms (std of the inter-arrival time), sp_gap_ms_max, sp_rejected, failsafe (0/1).
+    Keys (``.<n|e|d>`` = per NED axis):
+
+    - step and tracking: rise_time_s, overshoot_m, overshoot_pct, settling_2pct_s,
+      settling_5cm_s, ss_error_m, rms_m, hold_rms_m, max_abs_m (per axis); rms_3d_m,
+      hold_rms_3d_m, max_3d_m, hold_max_3d_m, hold_std_3d_m, ss_error_3d_m, mission_s;
+    - limits and attitude: max_tilt_deg (mission), max_tilt_flight_deg (takeoff to landing),
+      final_tilt_deg (last second), tilt_violation_s, vel_violation_s (per axis);
+      attitude_lag_ms and attitude_error_rms_deg (true attitude against the setpoint the plant
+      tracks, mission); wind_force_mean_n (per axis, last second);
+    - loop: loop_rate_hz, solve_ms_p50/p99/max, state_age_ms_p50/p99, missed_deadlines,
+      fallbacks, relaxed_steps, loop_period_ms_p50/max (vehicle ms between control steps),
+      timing_degraded (0/1, see DEGRADED_PERIOD_RATIO);
+    - link: sp_interval_ms_p50/p99, sp_jitter_ms (std of the inter-arrival time),
+      sp_gap_ms_max, sp_rejected, failsafe (0/1).
     """
-    from companion import metrics as m
     from companion.logs import flight_trace, read_flight_log, read_ground_truth
-    from companion.plot import trace_metrics
 
     flight = read_flight_log(flight_log)
     truth = read_ground_truth(truth_log)
     trace = flight_trace(flight, truth)
+    out: dict[str, float] = {}
+    out.update(_tracking_figures(trace, tilt_limit_deg, velocity_limit_mps))
+    out.update(_attitude_figures(trace, truth))
+    out.update(_loop_figures(flight))
+    out.update(_link_figures(truth))
+    return {k: float(v) for k, v in out.items()}
+
+
+def _tracking_figures(trace, tilt_limit_deg: float, velocity_limit_mps: float
+                      ) -> dict[str, float]:
+    from companion.metrics import AXES
+    from companion.plot import trace_metrics
+
     out: dict[str, float] = {}
     for band, key in (("2%", "settling_2pct_s"), ("5cm", "settling_5cm_s")):
         fm = trace_metrics(trace, settling_band=band, tilt_limit_deg=tilt_limit_deg,
@@ -208,60 +222,71 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
                ss_error_3d_m=fm.steady_state_error_3d_m, max_tilt_deg=fm.max_tilt_deg,
                max_tilt_flight_deg=fm.max_tilt_flight_deg,
                tilt_violation_s=fm.tilt_violation_s, mission_s=fm.mission_s)
-    for axis, v in zip(m.AXES, fm.velocity_violation_s):
+    for axis, v in zip(AXES, fm.velocity_violation_s):
         out[f"vel_violation_s.{axis}"] = v
+    return out
 
-    # Attitude held at the end of the mission (the paper: a non-zero attitude remains in wind).
+
+def _attitude_figures(trace, truth) -> dict[str, float]:
+    from companion import metrics as m
+
+    nan = float("nan")
+    out: dict[str, float] = {}
     mission = trace.phase == "mission"
-    tm = trace.t_s[mission]
-    if tm.size:
-        final = mission & (trace.t_s >= tm[-1] - 1.0)
-        out["final_tilt_deg"] = float(np.degrees(np.mean(
-            m.tilt_rad(trace.roll_rad[final], trace.pitch_rad[final]))))
-    else:
-        out["final_tilt_deg"] = float("nan")
+    final = mission_final_truth_rows(trace, truth)
+    # Attitude held at the end (the paper: a non-zero attitude remains in steady wind).
+    out["final_tilt_deg"] = float(np.degrees(np.mean(m.tilt_rad(
+        trace.roll_rad[final], trace.pitch_rad[final])))) if final.any() else nan
+    # The inner loop: how far the true attitude trails the setpoint the plant tracks (the
+    # paper assumes an ideal attitude loop).
+    lags, errs = [], []
+    for sp_col, att_col in (("sp_roll_rad", "roll_rad"), ("sp_pitch_rad", "pitch_rad")):
+        sp, att = truth[sp_col][mission], truth[att_col][mission]
+        lags.append(m.tracking_lag_s(truth["t_s"][mission], sp, att))
+        errs.append(float(np.mean((att - sp) ** 2)) if sp.size else nan)
+    out["attitude_lag_ms"] = 1e3 * float(np.mean(lags))
+    out["attitude_error_rms_deg"] = float(np.degrees(np.sqrt(np.mean(errs))))
+    # The force the plant applied over the final second (force-acting winds; 0 for air velocity).
+    for axis in m.AXES:
+        col = truth[f"wind_force_{axis}_n"]
+        out[f"wind_force_mean_n.{axis}"] = float(np.mean(col[final])) if final.any() else nan
+    return out
 
+
+def _loop_figures(flight) -> dict[str, float]:
+    from companion import metrics as m
+
+    out: dict[str, float] = {}
     controlled = np.isin(flight["phase"], list(m.CONTROLLED_PHASES))
-    if "loop_period_ms" in flight and controlled.any():
-        period = flight["loop_period_ms"][controlled]
-        out["loop_period_ms_p50"] = float(np.nanmedian(period))
-        out["loop_period_ms_max"] = float(np.nanmax(period))
+    period = flight["loop_period_ms"][controlled] if "loop_period_ms" in flight else np.zeros(0)
+    period = period[np.isfinite(period)]
+    if period.size:
+        out["loop_period_ms_p50"] = float(np.median(period))
+        out["loop_period_ms_max"] = float(np.max(period))
     else:
         out["loop_period_ms_p50"] = out["loop_period_ms_max"] = float("nan")
     out["timing_degraded"] = float(
         out["loop_period_ms_max"] > DEGRADED_PERIOD_RATIO * out["loop_period_ms_p50"])
-    # The inner loop: how far the true attitude trails the setpoint the plant tracks (the
-    # paper assumes an ideal attitude loop), over the mission.
-    in_mission = trace.phase == "mission"
-    lags, errs = [], []
-    for sp_col, att_col in (("sp_roll_rad", "roll_rad"), ("sp_pitch_rad", "pitch_rad")):
-        sp, att = truth[sp_col][in_mission], truth[att_col][in_mission]
-        lags.append(m.tracking_lag_s(truth["t_s"][in_mission], sp, att))
-        errs.append(float(np.sqrt(np.mean((att - sp) ** 2))) if sp.size else float("nan"))
-    out["attitude_lag_ms"] = 1e3 * float(np.mean(lags))
-    out["attitude_error_rms_deg"] = float(np.degrees(np.sqrt(np.mean(np.square(errs)))))
-    # The force the plant applied over the final second (force-acting winds; 0 for air velocity).
-    final_truth = mission_final_truth_rows(trace, truth)
-    for axis in m.AXES:
-        col = truth[f"wind_force_{axis}_n"]
-        out[f"wind_force_mean_n.{axis}"] = float(np.mean(col[final_truth])) if \
-            final_truth.any() else float("nan")
     loop = m.loop_metrics(flight["vehicle_time_s"], flight["phase"], flight["solve_ms"],
                           flight["state_age_ms"], flight["missed_deadline"], flight["fallback"])
-    status = flight["status"][controlled]
-    out["relaxed_steps"] = float(np.sum(np.char.startswith(status.astype(str), "relaxed")))
+    status = flight["status"][controlled].astype(str)
+    out["relaxed_steps"] = float(np.sum(np.char.startswith(status, "relaxed")))
     out.update(loop_rate_hz=loop.rate_hz, solve_ms_p50=loop.solve_ms.p50,
                solve_ms_p99=loop.solve_ms.p99, solve_ms_max=loop.solve_ms.max,
                state_age_ms_p50=loop.state_age_ms.p50, state_age_ms_p99=loop.state_age_ms.p99,
                missed_deadlines=float(loop.missed_deadlines), fallbacks=float(loop.fallbacks))
+    return out
+
+
+def _link_figures(truth) -> dict[str, float]:
+    from companion import metrics as m
 
     offboard = truth["mode"] == "OFFBOARD"
     jitter = m.interarrival_jitter(truth["sp_rx_t_s"][offboard])
-    out.update(sp_interval_ms_p50=1e3 * jitter.p50_s, sp_interval_ms_p99=1e3 * jitter.p99_s,
-               sp_jitter_ms=1e3 * jitter.std_s, sp_gap_ms_max=1e3 * jitter.max_s,
-               sp_rejected=float(truth["sp_rejected_count"][-1]) if len(truth) else 0.0,
-               failsafe=float(m.any_true(truth["failsafe"])))
-    return {k: float(v) for k, v in out.items()}
+    return dict(sp_interval_ms_p50=1e3 * jitter.p50_s, sp_interval_ms_p99=1e3 * jitter.p99_s,
+                sp_jitter_ms=1e3 * jitter.std_s, sp_gap_ms_max=1e3 * jitter.max_s,
+                sp_rejected=float(truth["sp_rejected_count"][-1]) if len(truth) else 0.0,
+                failsafe=float(m.any_true(truth["failsafe"])))
 
 
 def mission_final_truth_rows(trace, truth, window_s: float = 1.0) -> np.ndarray:

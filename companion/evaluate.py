@@ -590,8 +590,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("docs"), metavar="DIR",
                         help="where results.md, results.json and figures/ go (default docs)")
     parser.add_argument("--retries", type=int, default=1, metavar="R",
-                        help="fly a flight that did not land again, up to R times (default 1; "
-                             "the report lists every retry)")
+                        help="fly a flight that did not land, or whose control loop was "
+                             "starved (degraded timing), again, up to R times (default 1; the "
+                             "report lists every retry)")
     parser.add_argument("--logs", type=Path, default=None, metavar="DIR",
                         help="keep every flight's logs here (default: a temporary folder)")
     args = parser.parse_args(argv)

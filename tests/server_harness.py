@@ -187,6 +187,14 @@ class MavClient:
                 self._pending.extend(out)
                 return out
 
+    def poll_once(self, timeout_s: float) -> list:
+        """Block until something arrives (at most ``timeout_s`` wall), drain it, return it.
+
+        Sleeping in select rather than spinning keeps a reactive client responsive on a
+        loaded machine (the scheduler favours a process that blocks)."""
+        ready, _, _ = select.select([self.sock], [], [], timeout_s)
+        return self.poll(0.0) if ready else []
+
     def wait_for(self, predicate, timeout_s: float = 5.0):
         """The next message (after the one the previous wait returned) with ``predicate(msg)``
         true, within ``timeout_s`` wall; None on timeout. Skipped messages are dropped."""

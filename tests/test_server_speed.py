@@ -20,8 +20,9 @@ from server_harness import (MavClient, PlantProcess, SessionDriver, free_udp_por
 from sitl_plant.groundtruth_log import COLUMNS, GroundTruthLog
 from test_server_raw import read_truth
 
-START_S = 1.0  # the script starts at this sim time in both runs (the 10x plant is up by then)
-FLIGHT_S = 5.5
+START_S = 1.5  # the script starts at this sim time in both runs (the 10x plant is up by then)
+OFFBOARD_S, ROLL_S, DESCEND_S = START_S + 1.4, START_S + 2.6, START_S + 3.6
+FLIGHT_S = START_S + 4.5
 SETPOINT_PERIOD_S = 0.05
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 QUIET = (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
@@ -33,17 +34,18 @@ QUIET = (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_HIGH
 
 def scripted_setpoint(t_s: float) -> tuple[tuple[float, float, float, float], float]:
     """(q_ned_frd, thrust) the script flies at sim time ``t_s``."""
-    if t_s < 2.4:
+    if t_s < OFFBOARD_S:
         return LEVEL, 0.3
-    if t_s < 3.6:
+    if t_s < ROLL_S:
         return LEVEL, 0.56
-    if t_s < 4.6:
+    if t_s < DESCEND_S:
         return quat_from_euler(math.radians(3.0), math.radians(-2.0), math.radians(10.0)), 0.5
     return LEVEL, 0.47
 
 
-def fly_scripted(speed: float, log_path) -> float:
-    """Fly the script against a fresh plant at ``speed``; return the wall time of the flight."""
+def fly_scripted(speed: float, log_path) -> float | None:
+    """Fly the script against a fresh plant at ``speed``; return the wall time of the flight,
+    or None if the plant's clock was past the script's start before the client was ready."""
     sock = free_udp_socket()
     with PlantProcess("--speed-factor", str(speed), "--scenario", "paper-gaussian", "--seed", "3",
                       offboard_remote_port=sock.getsockname()[1], gcs_remote_port=free_udp_port(),
@@ -59,19 +61,20 @@ def fly_scripted(speed: float, log_path) -> float:
             client.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                                 mavlink.MAVLINK_MSG_ID_ATTITUDE, 20000)
             client.poll(0.005)
-            assert client.sim_time_s() < START_S - 0.2, "plant started too late for the script"
+            if client.sim_time_s() > START_S - 0.2:
+                return None
             while client.sim_time_s() < START_S:
-                client.poll(0.0002)
+                client.poll_once(0.005)
             wall_start = time.monotonic()
             next_sp = START_S
             armed = offboard = False
             while client.sim_time_s() < FLIGHT_S:
-                client.poll(0.0002)
+                client.poll_once(0.005)
                 now = client.sim_time_s()
                 if not armed and now >= START_S + 0.1:
                     client.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
                     armed = True
-                if not offboard and now >= 2.4:
+                if not offboard and now >= OFFBOARD_S:
                     client.command_long(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
                     offboard = True
                 if now >= next_sp:
@@ -95,18 +98,23 @@ def change_times(truth: dict) -> np.ndarray:
         first(truth["mode"] == "OFFBOARD"),
         first(truth["sp_thrust_norm"] > 0.55),
         first(truth["sp_roll_rad"] > 0.04),
-        first((t > 4.6) & (truth["sp_thrust_norm"] < 0.48) & (truth["mode"] == "OFFBOARD")),
+        first((t > DESCEND_S) & (truth["sp_thrust_norm"] < 0.48) & (truth["mode"] == "OFFBOARD")),
     ])
 
 
 def test_speed_factor_10_is_faster_and_matches_real_time(tmp_path):
     wall_1x = fly_scripted(1.0, tmp_path / "x1.csv")
+    assert wall_1x is not None
     a = read_truth(tmp_path / "x1.csv")
     # Our Python client can be descheduled on a busy machine, and at 10x each of its wall
     # milliseconds is 10 ms of flight: a run where it reacted late to a scripted change (seen in
-    # the plant's log) says nothing about the server, so it is flown again (at most 6 times).
+    # the plant's log) or started late says nothing about the server, so it is flown again (at
+    # most 6 times).
+    lag = np.array([np.inf])
     for attempt in range(6):
         wall_10x = fly_scripted(10.0, tmp_path / f"x10_{attempt}.csv")
+        if wall_10x is None:
+            continue
         b = read_truth(tmp_path / f"x10_{attempt}.csv")
         lag = np.abs(change_times(a) - change_times(b))
         if lag.max() <= 0.05:
@@ -178,8 +186,10 @@ def replay(truth: dict) -> dict:
 
 
 def test_a_10x_run_is_exactly_the_pure_session_fed_the_same_arrivals(tmp_path):
-    fly_scripted(10.0, tmp_path / "x10.csv")
-    logged = read_truth(tmp_path / "x10.csv")
+    for attempt in range(6):  # a late start (busy machine) is flown again
+        if fly_scripted(10.0, tmp_path / f"x10_{attempt}.csv") is not None:
+            break
+    logged = read_truth(tmp_path / f"x10_{attempt}.csv")
     again = replay(logged)
     n = len(again["t_s"])
     assert n > 2000 and np.array_equal(again["t_s"], logged["t_s"][:n])

@@ -210,10 +210,10 @@ class MpcController:
         self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._l.size))
 
     def _warm_start_from_last_solution(self) -> None:
-        """Restart OSQP from the last converged solution (or zeros), not from a failed run."""
-        if self._last_solution is None:
-            self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._l.size))
-        else:
+        """Restart OSQP from the last converged solution, if any, rather than from the iterates
+        of an attempt that just failed (a failed step's iterates are kept for the next step:
+        they are how a solve longer than the budget eventually converges)."""
+        if self._last_solution is not None:
             self._solver.warm_start(x=self._last_solution[0], y=self._last_solution[1])
 
     def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
@@ -247,11 +247,9 @@ class MpcController:
                 status_val, iterations = res.info.status_val, iterations + res.info.iter
                 relaxed = True
         except Exception as exc:  # OSQP raises on internal errors: never let them reach the loop
-            self._warm_start_from_last_solution()
             return self._fallback(x, x_s, u_s, u_prev, f"solver error {exc!r}", 0, disturbance)
         if status_val not in (_S.OSQP_SOLVED, _S.OSQP_SOLVED_INACCURATE) or res.x is None \
                 or not np.all(np.isfinite(res.x)):
-            self._warm_start_from_last_solution()
             return self._fallback(x, x_s, u_s, u_prev, res.info.status, iterations, disturbance)
         self._last_solution = (res.x.copy(), res.y.copy())
         lo, hi = first_move_bounds(u_prev, self.tuning)

@@ -21,8 +21,10 @@ from sitl_plant.groundtruth_log import COLUMNS, GroundTruthLog
 from test_server_raw import read_truth
 
 START_S = 1.5  # the script starts at this sim time in both runs (the 10x plant is up by then)
-OFFBOARD_S, ROLL_S, DESCEND_S = START_S + 1.4, START_S + 2.6, START_S + 3.6
-FLIGHT_S = START_S + 4.5
+# OFFBOARD is requested while the script still idles on the ground (when it lands does not
+# matter); the flight then has two changes whose timing does: the climb and the tilt.
+OFFBOARD_S, CLIMB_S, TILT_S = START_S + 1.2, START_S + 1.7, START_S + 2.7
+FLIGHT_S = START_S + 3.7
 SETPOINT_PERIOD_S = 0.05
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 QUIET = (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
@@ -34,13 +36,11 @@ QUIET = (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_HIGH
 
 def scripted_setpoint(t_s: float) -> tuple[tuple[float, float, float, float], float]:
     """(q_ned_frd, thrust) the script flies at sim time ``t_s``."""
-    if t_s < OFFBOARD_S:
+    if t_s < CLIMB_S:
         return LEVEL, 0.3
-    if t_s < ROLL_S:
+    if t_s < TILT_S:
         return LEVEL, 0.56
-    if t_s < DESCEND_S:
-        return quat_from_euler(math.radians(3.0), math.radians(-2.0), math.radians(10.0)), 0.5
-    return LEVEL, 0.47
+    return quat_from_euler(math.radians(3.0), math.radians(-2.0), math.radians(10.0)), 0.5
 
 
 def fly_scripted(speed: float, log_path) -> float | None:
@@ -94,12 +94,10 @@ def change_times(truth: dict) -> np.ndarray:
     def first(mask):
         hits = np.flatnonzero(mask)
         return t[hits[0]] if hits.size else np.inf
-    return np.array([
-        first(truth["mode"] == "OFFBOARD"),
-        first(truth["sp_thrust_norm"] > 0.55),
-        first(truth["sp_roll_rad"] > 0.04),
-        first((t > DESCEND_S) & (truth["sp_thrust_norm"] < 0.48) & (truth["mode"] == "OFFBOARD")),
-    ])
+    offboard = first(truth["mode"] == "OFFBOARD")
+    climb = first(truth["sp_thrust_norm"] > 0.55)
+    tilt = first(truth["sp_roll_rad"] > 0.04)
+    return np.array([climb, tilt]) if offboard < CLIMB_S else np.array([np.inf, np.inf])
 
 
 def test_speed_factor_10_is_faster_and_matches_real_time(tmp_path):

@@ -2,6 +2,9 @@
 disarm — real MAVSDK, real plant server, errors measured on the plant's ground truth."""
 
 import asyncio
+import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -16,7 +19,6 @@ from conftest import SPEED, fly_on_plant, read_truth, takeoff_point
 # different moment of each flight, and the observer is still converging at the end of the
 # hold), so the breeze bound says "flown and held in the wind", not "offset removed".
 CASES = [
-    ("paper-constant", "mpc", SPEED, 0.15),
     ("paper-gust", "mpc", SPEED, 0.15),
     ("paper-gaussian", "mpc", SPEED, 0.15),
     ("breeze", "mpc-offset-free", SPEED, 0.5),
@@ -30,9 +32,28 @@ def test_paper_mission_lands_on_target(tmp_path, scenario, controller, speed, bo
     assert summary.outcome == "landed", summary.events
     assert summary.mission_completed and summary.landed
     assert summary.stats.steps > 100 and summary.stats.solve_ms_p50 > 0.0
+    _assert_landed_on_target(read_truth(plant.log_path), read_flight_log(summary.log_path),
+                             scenario, bound_m)
 
-    truth = read_truth(plant.log_path)
-    flight = read_flight_log(summary.log_path)
+
+def test_demo_without_a_terminal_flies_lands_and_plots(tmp_path):
+    """The README's main command (paper mission in paper-constant wind), as a subprocess with
+    no TTY: exit 0, the plot, the logs and the summary, and the same error bound."""
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion", "demo", "--speed-factor", f"{SPEED:g}",
+         "--out", str(out)], capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, (proc.stdout, proc.stderr)
+    assert "outcome: landed" in proc.stdout and "mission complete" in proc.stdout
+    assert f"plot: {out / 'flight.png'}" in proc.stdout
+    assert (out / "flight.png").stat().st_size > 10_000
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "landed" and summary["stats"]["steps"] > 100
+    _assert_landed_on_target(read_truth(out / "plant.csv"), read_flight_log(out / "flight.csv"),
+                             "paper-constant", 0.15)
+
+
+def _assert_landed_on_target(truth, flight, scenario, bound_m):
     assert truth["armed"][-1] == 0 and truth["landed"][-1] == 1   # landed and disarmed
     assert "OFFBOARD" in set(truth["mode"]) and truth["sp_rejected_count"][-1] == 0
 

@@ -432,18 +432,6 @@ class VehicleLink:
         assert self.offboard is not None
         await self._command("offboard start", self.offboard.start)
 
-    async def offboard_active(self) -> bool:
-        assert self.offboard is not None
-        return bool(await self.offboard.is_active())
-
-    async def stop_streaming(self, reason: str, *, hold: bool) -> bool:
-        """Close the setpoint gate (from the event loop). With `hold`, also stop MAVSDK's
-        re-sending, which requests HOLD."""
-        assert self.gate is not None
-        gate = self.gate
-        return await asyncio.get_running_loop().run_in_executor(
-            None, lambda: gate.close(reason, stop_offboard=hold))
-
     def stop_resending_without_mode_change(self) -> None:
         """End MAVSDK's own 20 Hz re-sending without asking for any mode: used when someone else
         took the vehicle out of OFFBOARD and we must not fight. Destroys the offboard plugin

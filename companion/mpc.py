@@ -63,7 +63,7 @@ class MpcController:
         if tuning.terminal_set != "none":
             f_mat, f_vec = closed_loop_constraints(
                 self.lqr.k, self.lqr.a_cl, tuning.x_max, tuning.u_min, tuning.u_max,
-                tuning.u_rate_max_per_s * tuning.ts_s, u_polytope=tuning.input_polytope)
+                tuning.u_rate_max_per_s * tuning.ts_s)  # the box, as the QP's predicted moves
             try:
                 self.terminal_set = cached_maximal_invariant_set(self.lqr.a_cl, f_mat, f_vec)
             except InvariantSetError as exc:

@@ -8,7 +8,7 @@ import numpy as np
 
 from companion.controllers import ControlOutput, check_step_inputs, clip_input
 from companion.invariant import lqr
-from companion.model import GRAVITY_MPS2, linear_model
+from companion.model import GRAVITY_MPS2, latency_predictor, linear_model, predict_over_latency
 from companion.tuning import Tuning, TuningError, field_path
 
 
@@ -23,6 +23,7 @@ class LqrController:
 
     def __init__(self, tuning: Tuning) -> None:
         self.tuning = tuning
+        self._latency = latency_predictor(tuning.mass_kg, tuning.latency_s)
         model = linear_model(tuning.mass_kg, tuning.control_dt_s, tuning.discretisation)
         try:
             self.k = lqr(model.a, model.b, tuning.q, tuning.r).k
@@ -33,8 +34,9 @@ class LqrController:
         """Stateless."""
 
     def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
-        """``u = sat(-K (x - r_0))``."""
+        """``u = sat(-K (x_pred - r_0))``, ``x_pred`` = ``x`` carried over ``tuning.latency_s``."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
+        x = predict_over_latency(self._latency, x, u_prev)
         u = saturated_lqr(self.k, x, reference[0], np.zeros(3), u_prev, self.tuning)
         return ControlOutput(u=u, status="lqr", fallback=False)
 

@@ -91,3 +91,15 @@ def step(model: LinearModel, x: np.ndarray, u: np.ndarray, d_mps2: np.ndarray | 
     if d_mps2 is not None:
         x_next = x_next + model.bd @ np.asarray(d_mps2, float)
     return x_next
+
+
+def latency_predictor(mass_kg: float, latency_s: float) -> LinearModel | None:
+    """The exact model over ``latency_s`` that carries a measured state to the time the next
+    setpoint takes effect, or None when there is no latency to bridge."""
+    return linear_model(mass_kg, latency_s, "zoh") if latency_s > 0.0 else None
+
+
+def predict_over_latency(predictor: LinearModel | None, x: np.ndarray, u_applied: np.ndarray,
+                         d_mps2: np.ndarray | None = None) -> np.ndarray:
+    """``x`` carried over the latency with the input still applied (and the disturbance)."""
+    return x if predictor is None else step(predictor, x, u_applied, d_mps2)

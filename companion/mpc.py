@@ -27,7 +27,7 @@ from companion.controllers import (ControlOutput, check_step_inputs, first_move_
                                    reference_rows)
 from companion.invariant import (Polytope, cached_maximal_invariant_set, closed_loop_constraints, lqr,
                                  InvariantSetError)
-from companion.model import INPUT_SIZE as NU, STATE_SIZE as NX, linear_model
+from companion.model import INPUT_SIZE as NU, STATE_SIZE as NX, latency_predictor, linear_model, predict_over_latency
 from companion.observer import DisturbanceObserver, TargetCalculator
 from companion.tuning import Tuning, TuningError, field_path
 
@@ -53,6 +53,7 @@ class MpcController:
         self.offset_free = offset_free
         self.horizon = n = tuning.horizon_steps
         self.model = linear_model(tuning.mass_kg, tuning.ts_s, tuning.discretisation)
+        self._latency = latency_predictor(tuning.mass_kg, tuning.latency_s)
         try:
             self.lqr = lqr(self.model.a, self.model.b, tuning.q, tuning.r)
             control_model = linear_model(tuning.mass_kg, tuning.control_dt_s, tuning.discretisation)
@@ -217,7 +218,8 @@ class MpcController:
             self._solver.warm_start(x=self._last_solution[0], y=self._last_solution[1])
 
     def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
-        """Solve the CFTOC from ``x`` towards ``reference`` (rows at ``t + k ts_s``)."""
+        """Solve the CFTOC towards ``reference`` (rows at ``t + k ts_s``) from ``x`` carried over
+        ``tuning.latency_s`` (the observer sees the measurement itself)."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
         n = self.horizon
         rows = reference_rows(reference, n + 1).copy()
@@ -230,6 +232,7 @@ class MpcController:
             x_s, u_s = self._targets.targets(rows, d)
         else:
             x_s, u_s = rows, np.zeros((n + 1, NU))
+        x = predict_over_latency(self._latency, x, u_prev, d)
         self._set_vectors(x, u_prev, x_s, u_s, d)
         disturbance = d.copy() if self._observer is not None else None
         try:

@@ -56,6 +56,11 @@ class Tuning:
     """Period at which ``Controller.step`` is called (s); observers are discretised with it."""
     discretisation: str = "euler"
     """``"euler"`` (the paper) or ``"zoh"`` (exact zero-order hold)."""
+    latency_s: float = 0.06
+    """Delay from the measured state to the attitude setpoint taking effect (s): telemetry age
+    plus the inner loop's lag. The MPC and the LQR predict the measured state forward by it
+    (exact model, last applied input, disturbance estimate) before deciding; 0 is the paper's
+    ideal attitude loop. Over a real link, 0 makes the default costs limit-cycle."""
 
     # [mpc]
     horizon_steps: int = 20
@@ -213,7 +218,7 @@ class Tuning:
 # Which TOML table each field lives in.
 _TABLES: dict[str, tuple[str, ...]] = {
     "vehicle": ("mass_kg", "rotor_count", "rotor_thrust_max_n", "thrust_usable_fraction"),
-    "model": ("ts_s", "control_dt_s", "discretisation"),
+    "model": ("ts_s", "control_dt_s", "discretisation", "latency_s"),
     "mpc": ("horizon_steps", "state_cost_q", "input_cost_r", "terminal_set",
             "state_slack_penalty", "terminal_slack_penalty", "reference_distance_max_m"),
     "limits": ("pos_abs_max_m", "vel_abs_max_mps", "tilt_abs_max_deg", "dc_abs_max_n",
@@ -247,7 +252,7 @@ def _validate(t: Tuning) -> None:
                 "observer_disturbance_rate_mps3", "time_budget_s", "osqp_eps_abs", "osqp_eps_rel",
                 "pid_tilt_max_deg", "pid_xy_vel_max_mps", "pid_z_vel_max_up_mps",
                 "pid_z_vel_max_down_mps")
-    non_negative = ("pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
+    non_negative = ("latency_s", "pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
                     "pid_xy_vel_d", "pid_z_pos_p_per_s", "pid_z_vel_p_per_s",
                     "pid_z_vel_i_per_s2", "pid_z_vel_d")
     for name in positive + non_negative:

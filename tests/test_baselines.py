@@ -1,5 +1,6 @@
 """Baselines: PX4-style cascaded PID and saturated LQR."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -42,6 +43,6 @@ def test_pid_reset_and_lqr_law():
     assert np.any(pid._vel_int != 0)
     pid.reset()
     assert np.all(pid._vel_int == 0)
-    lqr = LqrController(t)
+    lqr = LqrController(dataclasses.replace(t, latency_s=0.0))
     x = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0])
     np.testing.assert_allclose(lqr.step(x, np.zeros(6), -lqr.k @ x).u, -lqr.k @ x)

@@ -37,7 +37,8 @@ def wind_force_n(case: str, t_s: float, rng: np.random.Generator) -> np.ndarray:
 
 def fly(tuning, name, case, seconds=5.0, seed=0):
     # a generous wall-time budget: on a loaded machine the test must not depend on the clock
-    tuning = dataclasses.replace(tuning, time_budget_s=1.0)
+    # the paper's ideal attitude loop: no latency to bridge
+    tuning = dataclasses.replace(tuning, time_budget_s=1.0, latency_s=0.0)
     controller = make_controller(name, tuning)
     plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
     rng = np.random.default_rng(seed)

@@ -28,7 +28,7 @@ def unconstrained(**changes) -> Tuning:
         Tuning(), control_dt_s=0.1, terminal_set="none", pos_abs_max_m=1e6, vel_abs_max_mps=1e6,
         tilt_abs_max_deg=60.0, dc_abs_max_n=1e6, rotor_thrust_max_n=50.0, tilt_rate_max_degps=1e8,
         dc_rate_max_nps=1e8, osqp_eps_abs=1e-9, osqp_eps_rel=1e-9, osqp_max_iter=200000,
-        osqp_polish=True, time_budget_s=5.0, **changes)
+        osqp_polish=True, time_budget_s=5.0, latency_s=0.0, **changes)
 
 
 @pytest.mark.parametrize("horizon", [1, 5, 30])
@@ -70,7 +70,7 @@ def test_far_reference_is_pulled_in_and_flown_at_full_rate():
 
 
 def test_forced_solver_failure_falls_back_to_saturated_lqr():
-    t = dataclasses.replace(Tuning(), osqp_max_iter=1)
+    t = dataclasses.replace(Tuning(), osqp_max_iter=1, latency_s=0.0)
     mpc = MpcController(t)
     x = np.array([0.3, -0.2, 0.1, 0.0, 0.5, 0.0])
     out = mpc.step(x, np.zeros(6), np.zeros(3))

@@ -105,8 +105,9 @@ def paper_manoeuvre(tuning: Tuning, name: str, wind: str, seconds: float = 5.0, 
     """Hover at the origin -> (1, 1, 1) m on the linear plant: rise time, overshoot, final error.
 
     The solver's wall-time budget is raised to 1 s so that the figures describe the control law,
-    not the machine's load (the solve-time figures are the other table's)."""
-    tuning = dataclasses.replace(tuning, time_budget_s=max(tuning.time_budget_s, 1.0))
+    not the machine's load (the solve-time figures are the other table's), and ``latency_s`` is
+    0: the linear plant has no delay (the paper's ideal attitude loop)."""
+    tuning = dataclasses.replace(tuning, time_budget_s=max(tuning.time_budget_s, 1.0), latency_s=0.0)
     controller = make_controller(name, tuning)
     plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
     rng = np.random.default_rng(seed)

@@ -1,4 +1,4 @@
-"""Flying a mission in offboard mode (contract C6): `await fly(FlightOptions(...))`.
+"""Flying a mission in offboard mode: `await fly(FlightOptions(...))`.
 
 The one flight loop of the project; `companion fly`, `companion demo` and `companion evaluate`
 all call `fly`. The sequence:
@@ -57,7 +57,7 @@ class FlightOptions:
     """mpc | mpc-offset-free | lqr | pid."""
     tuning: Tuning = field(default_factory=Tuning)
     log_path: Path | None = None
-    """Flight log CSV (contract C4); None = no log. MAVSDK warnings go next to it (.mavsdk.txt)."""
+    """Flight log CSV (docs/companion.md#the-flight-log); None = no log. MAVSDK warnings go next to it (.mavsdk.txt)."""
     clock: str = "vehicle"
     """"vehicle" (loop on the vehicle's telemetry time) or "wall"."""
     force: bool = False
@@ -156,7 +156,7 @@ class _Flight:
 
     def __init__(self, options: FlightOptions, link: VehicleLink, clock: Clock,
                  ui: FlightUI | None, interrupt: asyncio.Event | None) -> None:
-        from companion.controllers import make_controller   # C3, owned by the control core
+        from companion.controllers import make_controller
         from companion.setpoint import attitude_setpoint
 
         self.o = options

@@ -1,4 +1,4 @@
-"""The companion's flight log (contract C4): CSV, one row per control step, flushed continuously.
+"""The companion's flight log (docs/companion.md#the-flight-log): CSV, one row per control step, flushed continuously.
 
 Layout: `#` comment lines (units and frames, controller, config, vehicle, connect URL), one
 header row, then rows. Text fields never contain commas (they are replaced by `;`). Booleans are
@@ -21,10 +21,10 @@ FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
     "solve_ms", "iterations", "status", "fallback",
     "dist_n_mps2", "dist_e_mps2", "dist_d_mps2",
     "state_age_ms", "missed_deadline", "waypoint_index",
-    # beyond contract C4:
+    # extra columns, after the ones every reader relies on:
     "roll_deg", "pitch_deg", "yaw_deg", "loop_period_ms", "sent",
 )
-"""Contract C4 columns, then extra ones: measured attitude (deg), the time since the previous
+"""The documented columns (docs/companion.md#the-flight-log), then extra ones: measured attitude (deg), the time since the previous
 control step (ms, in clock time) and whether the setpoint was actually sent (0 when streaming was
 stopped by a safety action)."""
 
@@ -96,7 +96,7 @@ class FlightLog:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: TextIO | None = self.path.open("w", newline="")
-        self._file.write("# companion flight log (contract C4)\n")
+        self._file.write("# companion flight log\n")
         self._file.write(UNITS_COMMENT)
         for key, value in comments.items():
             self._file.write(f"# {key}: {_format(value)}\n")

@@ -1,4 +1,4 @@
-"""Launch the bundled plant server (`python -m sitl_plant`) as a subprocess (contract C5).
+"""Launch the bundled plant server (`python -m sitl_plant`) as a subprocess.
 
     async with PlantProcess(scenario="paper-constant", speed_factor=3.0, log_path=p) as plant:
         summary = await fly(FlightOptions(connect_url=plant.connect_url, ...))

@@ -72,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, metavar="N",
                    help="seed of the wind and of the link impairment (default 0)")
     p.add_argument("--log", default=None, metavar="FILE.csv",
-                   help="write the ground-truth CSV log (contract C2) here")
+                   help="write the ground-truth CSV log here (format: docs/plant-server.md)")
     p.add_argument("--log-rate-hz", type=float, default=None, metavar="HZ",
                    help="decimate the log to this simulated rate (default: every physics step)")
     p.add_argument("--bind", default="127.0.0.1", metavar="ADDR",

@@ -1,4 +1,4 @@
-"""The ground-truth CSV log of contract C2: true state, wind, tracked setpoint, mode, per step.
+"""The ground-truth CSV log (docs/plant-server.md#ground-truth-log): true state, wind, tracked setpoint, mode, per step.
 
 ``#`` comment lines (``key: value``: units, frames, scenario, seed, ...), one header row, then
 one row per physics step (or every k-th with ``log_rate_hz``). The writer only formats and

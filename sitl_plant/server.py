@@ -36,7 +36,7 @@ MAX_CATCH_UP_WALL_S = 0.05  # a timer this late (wall) or less still sends every
 
 @dataclass(frozen=True)
 class ServerOptions:
-    """Everything ``sitl-plant serve`` takes (contract C2)."""
+    """Everything ``sitl-plant serve`` takes (docs/plant-server.md#run-it)."""
 
     instance: int = 0
     """PX4 SITL instance i: system id i+1, ports offset by i."""
@@ -212,7 +212,7 @@ class PlantServer:
         self._flush_handle = loop.call_later(LOG_FLUSH_PERIOD_S, self._periodic_flush)
 
     def ready_line(self) -> str:
-        """The one line C2 prints once the sockets are bound."""
+        """The one line printed on stdout once the sockets are bound (``sitl-plant ready ...``)."""
         def pair(link: str) -> str:
             host, port = self.local_addresses[link]
             return f"{host}:{port}->{self.session.link_peer(link)[0]}:{self.session.link_peer(link)[1]}"
@@ -313,7 +313,7 @@ class PlantServer:
         o = self.options
         self._log_file = Path(path).open("w", encoding="utf-8", newline="")
         meta = [
-            ("format", "sitl-plant ground truth (contract C2)"),
+            ("format", "sitl-plant ground truth (docs/plant-server.md#ground-truth-log)"),
             ("scenario", o.scenario),
             ("seed", str(o.seed)),
             ("vehicle", o.vehicle or "quadx (bundled)"),

@@ -1,7 +1,7 @@
 """Test helpers for the plant server: spawn it on free 127.0.0.1 ports, talk raw MAVLink to it.
 
-``PlantProcess`` starts ``python -m sitl_plant`` as a subprocess, waits for the ready line of
-contract C2 and always terminates it. ``MavClient`` is a tiny pymavlink client over a plain UDP
+``PlantProcess`` starts ``python -m sitl_plant`` as a subprocess, waits for its ``sitl-plant ready``
+line and always terminates it. ``MavClient`` is a tiny pymavlink client over a plain UDP
 socket (the generated codec, not mavutil) with sim-time aware waits.
 """
 

@@ -1,4 +1,4 @@
-"""The flight log writer (contract C4) read back with the evaluation's reader."""
+"""The flight log writer read back with the evaluation's reader."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""The Plant facade (contract C1): modes, setpoint validation, ground truth, configuration errors."""
+"""The Plant facade: modes, setpoint validation, ground truth, configuration errors."""
 
 import dataclasses
 import math

@@ -1,8 +1,9 @@
 """`companion demo`: the bundled plant in wind, the paper's mission, a live dashboard, a plot.
 
-Starts `sitl_plant` as a subprocess on free 127.0.0.1 ports (`companion.plant_process.PlantProcess`), flies the mission with
-`companion.flight.fly` exactly as `companion fly` would, lands, then writes the flight plot
-(`companion.plot.plot_flight`, with the plant's ground truth) and says where everything is.
+Starts `sitl_plant` as a subprocess on free 127.0.0.1 ports (`companion.plant_process`), flies
+the mission with `companion.flight.fly` exactly as `companion fly` would, lands, then writes the
+flight plot (`companion.plot.plot_flight`, with the plant's ground truth) and says where
+everything is.
 Works without a terminal (plain status lines instead of the dashboard).
 """
 

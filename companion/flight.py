@@ -57,7 +57,8 @@ class FlightOptions:
     """mpc | mpc-offset-free | lqr | pid."""
     tuning: Tuning = field(default_factory=Tuning)
     log_path: Path | None = None
-    """Flight log CSV (docs/companion.md#the-flight-log); None = no log. MAVSDK warnings go next to it (.mavsdk.txt)."""
+    """Flight log CSV (docs/companion.md#the-flight-log); None = no log. MAVSDK warnings go next
+    to it (.mavsdk.txt)."""
     clock: str = "vehicle"
     """"vehicle" (loop on the vehicle's telemetry time) or "wall"."""
     force: bool = False

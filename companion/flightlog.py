@@ -1,4 +1,6 @@
-"""The companion's flight log (docs/companion.md#the-flight-log): CSV, one row per control step, flushed continuously.
+"""The companion's flight log: CSV, one row per control step, flushed continuously.
+
+Format: docs/companion.md#the-flight-log.
 
 Layout: `#` comment lines (units and frames, controller, config, vehicle, connect URL), one
 header row, then rows. Text fields never contain commas (they are replaced by `;`). Booleans are
@@ -24,9 +26,9 @@ FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
     # extra columns, after the ones every reader relies on:
     "roll_deg", "pitch_deg", "yaw_deg", "loop_period_ms", "sent",
 )
-"""The documented columns (docs/companion.md#the-flight-log), then extra ones: measured attitude (deg), the time since the previous
-control step (ms, in clock time) and whether the setpoint was actually sent (0 when streaming was
-stopped by a safety action)."""
+"""The columns every reader relies on, then extra ones: measured attitude (deg), the time since
+the previous control step (ms, in clock time) and whether the setpoint was actually sent (0 when
+streaming was stopped by a safety action)."""
 
 UNITS_COMMENT = (
     "# t_s: companion clock time since the log opened, s (vehicle time with the vehicle clock);"

@@ -1,8 +1,9 @@
-"""The ground-truth CSV log (docs/plant-server.md#ground-truth-log): true state, wind, tracked setpoint, mode, per step.
+"""The ground-truth CSV log: true state, wind, tracked setpoint, mode, per physics step.
 
 ``#`` comment lines (``key: value``: units, frames, scenario, seed, ...), one header row, then
-one row per physics step (or every k-th with ``log_rate_hz``). The writer only formats and
-writes; the server decides when to flush (at least once a second) and closes it on exit.
+one row per physics step (or every k-th with ``log_rate_hz``); the columns are listed in
+docs/plant-server.md#ground-truth-log. The writer only formats and writes; the server decides
+when to flush (at least once a second) and closes it on exit.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ import math
 import sys
 import time
 from dataclasses import asdict
-from typing import Any, TextIO
+from typing import Any, Self, TextIO
 
 from rich.console import Console, Group
 from rich.live import Live
@@ -98,60 +98,67 @@ class Dashboard:
         self._live.stop()
 
 
-class PlainUI:
+class _LineUI:
+    """Writes a line per event and a status line at most every `every_s` wall seconds."""
+
+    def __init__(self, out: TextIO | None, every_s: float) -> None:
+        self.out = out or sys.stdout
+        self.every_s = every_s
+        self._last_status_wall_s = -math.inf
+
+    def _status_line(self, s: FlightStatus) -> str:
+        raise NotImplementedError
+
+    def _event_line(self, text: str) -> str:
+        raise NotImplementedError
+
+    def update(self, s: FlightStatus) -> None:
+        now_wall_s = time.monotonic()
+        if now_wall_s - self._last_status_wall_s < self.every_s:
+            return
+        self._last_status_wall_s = now_wall_s
+        print(self._status_line(s), file=self.out, flush=True)
+
+    def event(self, text: str) -> None:
+        print(self._event_line(text), file=self.out, flush=True)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+
+class PlainUI(_LineUI):
     """Line output for logs and pipes: each event, and a status line every `every_s` wall s."""
 
     def __init__(self, out: TextIO | None = None, every_s: float = 2.0) -> None:
-        self.out = out or sys.stdout
-        self.every_s = every_s
-        self._last = -math.inf
+        super().__init__(out, every_s)
 
-    def update(self, s: FlightStatus) -> None:
-        now = time.monotonic()
-        if now - self._last < self.every_s:
-            return
-        self._last = now
+    def _status_line(self, s: FlightStatus) -> str:
         err = [p - r for p, r in zip(s.pos_ned_m, s.ref_ned_m)]
-        print(f"t={s.t_s:6.1f}s {s.phase:8s} {s.mode:12s} pos NED "
-              f"{' '.join(_f(v) for v in s.pos_ned_m)} m, error {' '.join(_f(v) for v in err)} m,"
-              f" solve p50 {_f(s.solve_ms_p50, '.2f')} ms, {_f(s.rate_hz, '.1f')} Hz, "
-              f"missed {s.missed_deadlines}", file=self.out, flush=True)
+        return (f"t={s.t_s:6.1f}s {s.phase:8s} {s.mode:12s} pos NED "
+                f"{' '.join(_f(v) for v in s.pos_ned_m)} m, error {' '.join(_f(v) for v in err)} m,"
+                f" solve p50 {_f(s.solve_ms_p50, '.2f')} ms, {_f(s.rate_hz, '.1f')} Hz, "
+                f"missed {s.missed_deadlines}")
 
-    def event(self, text: str) -> None:
-        print(text, file=self.out, flush=True)
-
-    def __enter__(self) -> "PlainUI":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        pass
+    def _event_line(self, text: str) -> str:
+        return text
 
 
-class JsonUI:
-    """One JSON line per wall second (`--json`)."""
+class JsonUI(_LineUI):
+    """One JSON line per wall second (`--json`), events as `{"event": ...}`."""
 
     def __init__(self, out: TextIO | None = None, every_s: float = 1.0) -> None:
-        self.out = out or sys.stdout
-        self.every_s = every_s
-        self._last = -math.inf
+        super().__init__(out, every_s)
 
-    def update(self, s: FlightStatus) -> None:
-        now = time.monotonic()
-        if now - self._last < self.every_s:
-            return
-        self._last = now
+    def _status_line(self, s: FlightStatus) -> str:
         d = asdict(s)
         d.pop("events")
-        print(json.dumps(_finite(d)), file=self.out, flush=True)
+        return json.dumps(_finite(d))
 
-    def event(self, text: str) -> None:
-        print(json.dumps({"event": text}), file=self.out, flush=True)
-
-    def __enter__(self) -> "JsonUI":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        pass
+    def _event_line(self, text: str) -> str:
+        return json.dumps({"event": text})
 
 
 class QuietUI:
@@ -163,7 +170,7 @@ class QuietUI:
     def event(self, text: str) -> None:
         pass
 
-    def __enter__(self) -> "QuietUI":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

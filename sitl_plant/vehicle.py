@@ -14,7 +14,7 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 GRAVITY_MPS2 = 9.80665  # PX4's CONSTANTS_ONE_G
 
@@ -48,6 +48,16 @@ def check_triple(name: str, value: Any, check=check_finite) -> None:
         raise ConfigError(f"{name}: must be 3 numbers (a TOML list, a Python tuple), got {value!r}")
     for axis, v in zip("xyz", value):
         check(f"{name}[{axis}]", v)
+
+
+def check_fields(obj: Any, check: Callable[[str, Any], None], *names: str) -> None:
+    """Run ``check(name, value)`` on each named field of ``obj``."""
+    for name in names:
+        check(name, getattr(obj, name))
+
+
+def check_non_negative_triple(name: str, value: Any) -> None:
+    check_triple(name, value, check_non_negative)
 
 
 def dataclass_from_table(cls: type, table: Mapping[str, Any], prefix: str = "") -> Any:
@@ -113,16 +123,12 @@ class AttitudeControlParams:
     """Bound of the integral term's contribution, rad/s²."""
 
     def __post_init__(self) -> None:
-        check_triple("attitude_p_per_s", self.attitude_p_per_s, check_non_negative)
+        check_fields(self, check_non_negative_triple, "attitude_p_per_s", "rate_p_per_s",
+                     "rate_i_per_s2", "rate_d", "rate_integrator_limit_radps2")
+        check_triple("rate_max_degps", self.rate_max_degps, check_positive)
         check_finite("yaw_weight", self.yaw_weight)
         if not 0.0 <= self.yaw_weight <= 1.0:
             raise ConfigError(f"yaw_weight: must be within [0, 1], got {self.yaw_weight!r}")
-        check_triple("rate_max_degps", self.rate_max_degps, check_positive)
-        check_triple("rate_p_per_s", self.rate_p_per_s, check_non_negative)
-        check_triple("rate_i_per_s2", self.rate_i_per_s2, check_non_negative)
-        check_triple("rate_d", self.rate_d, check_non_negative)
-        check_triple("rate_integrator_limit_radps2", self.rate_integrator_limit_radps2,
-                     check_non_negative)
 
 
 @dataclass(frozen=True)
@@ -158,17 +164,13 @@ class PositionControlParams:
     """Highest collective thrust, 0..1 (MPC_THR_MAX)."""
 
     def __post_init__(self) -> None:
-        check_triple("pos_p_per_s", self.pos_p_per_s, check_non_negative)
-        check_triple("vel_p_per_s", self.vel_p_per_s, check_non_negative)
-        check_triple("vel_i_per_s2", self.vel_i_per_s2, check_non_negative)
-        check_triple("vel_d", self.vel_d, check_non_negative)
-        for name in ("vel_max_xy_mps", "vel_max_up_mps", "vel_max_down_mps", "land_speed_mps",
-                     "takeoff_speed_mps", "tilt_max_deg"):
-            check_positive(name, getattr(self, name))
+        check_fields(self, check_non_negative_triple, "pos_p_per_s", "vel_p_per_s",
+                     "vel_i_per_s2", "vel_d")
+        check_fields(self, check_positive, "vel_max_xy_mps", "vel_max_up_mps", "vel_max_down_mps",
+                     "land_speed_mps", "takeoff_speed_mps", "tilt_max_deg", "thrust_max_norm")
         if self.tilt_max_deg >= 90.0:
             raise ConfigError(f"tilt_max_deg: must be < 90, got {self.tilt_max_deg!r}")
         check_non_negative("thrust_min_norm", self.thrust_min_norm)
-        check_positive("thrust_max_norm", self.thrust_max_norm)
         if not self.thrust_min_norm < self.thrust_max_norm <= 1.0:
             raise ConfigError("thrust_max_norm: need thrust_min_norm < thrust_max_norm <= 1, got "
                               f"{self.thrust_min_norm!r}, {self.thrust_max_norm!r}")
@@ -214,16 +216,11 @@ class VehicleParams:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str):
             raise ConfigError(f"name: must be a string, got {self.name!r}")
-        check_positive("mass_kg", self.mass_kg)
+        check_fields(self, check_positive, "mass_kg", "rotor_thrust_max_n", "rotor_torque_max_nm",
+                     "arm_length_m", "motor_time_constant_s", "gravity_mps2")
         check_triple("inertia_kgm2", self.inertia_kgm2, check_positive)
-        check_positive("rotor_thrust_max_n", self.rotor_thrust_max_n)
-        check_positive("rotor_torque_max_nm", self.rotor_torque_max_nm)
-        check_positive("arm_length_m", self.arm_length_m)
-        check_non_negative("drag_linear_n_per_mps", self.drag_linear_n_per_mps)
-        check_non_negative("drag_quadratic_n_per_mps2", self.drag_quadratic_n_per_mps2)
-        check_non_negative("drag_rotational_nm_per_radps", self.drag_rotational_nm_per_radps)
-        check_positive("motor_time_constant_s", self.motor_time_constant_s)
-        check_positive("gravity_mps2", self.gravity_mps2)
+        check_fields(self, check_non_negative, "drag_linear_n_per_mps",
+                     "drag_quadratic_n_per_mps2", "drag_rotational_nm_per_radps")
         if not isinstance(self.attitude_control, AttitudeControlParams):
             raise ConfigError("attitude_control: must be AttitudeControlParams")
         if not isinstance(self.position_control, PositionControlParams):

@@ -15,7 +15,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Callable, TextIO
 
 import numpy as np
 
@@ -250,15 +250,7 @@ class PlantServer:
         if self._clock is None:
             return
         now = self._clock.now()
-        impair = self._impair_in.get(link)
-        if impair is None:
-            self._deliver(link, data, addr)
-            return
-        for arrival in impair.arrivals(now):
-            if arrival <= now:
-                self._deliver(link, data, addr)
-            else:
-                self._loop.call_at(self._clock.loop_time_at(arrival), self._deliver, link, data, addr)
+        self._through(self._impair_in.get(link), now, self._deliver, link, data, addr)
 
     def _deliver(self, link: str, data: bytes, addr: tuple[str, int]) -> None:
         now = self._clock.now()
@@ -288,15 +280,21 @@ class PlantServer:
 
     def _send(self, now: float) -> None:
         for link, addr, data in self.session.datagrams_to_send(now):
-            impair = self._impair_out.get(link)
-            if impair is None:
-                self._sendto(link, data, addr)
-                continue
-            for arrival in impair.arrivals(now):
-                if arrival <= now:
-                    self._sendto(link, data, addr)
-                else:
-                    self._loop.call_at(self._clock.loop_time_at(arrival), self._sendto, link, data, addr)
+            self._through(self._impair_out.get(link), now, self._sendto, link, data, addr)
+
+    def _through(self, impair: LinkImpairment | None, now: float,
+                 handle: Callable[[str, bytes, tuple[str, int]], None],
+                 link: str, data: bytes, addr: tuple[str, int]) -> None:
+        """``handle`` the datagram once per copy the impairment lets through, at its arrival
+        time (sim s; at once without impairment)."""
+        if impair is None:
+            handle(link, data, addr)
+            return
+        for arrival in impair.arrivals(now):
+            if arrival <= now:
+                handle(link, data, addr)
+            else:
+                self._loop.call_at(self._clock.loop_time_at(arrival), handle, link, data, addr)
 
     def _sendto(self, link: str, data: bytes, addr: tuple[str, int]) -> None:
         transport = self._endpoints[link].transport

@@ -3,7 +3,7 @@
 import math
 
 from companion.flightlog import FLIGHT_LOG_COLUMNS, FlightLog, FlightLogRow
-from companion.logs import FLIGHT_LOG_COLUMNS as C4_COLUMNS, read_flight_log
+from companion.logs import FLIGHT_LOG_COLUMNS as READER_COLUMNS, read_flight_log
 
 
 def _row(t, phase="mission", status="optimal"):
@@ -16,8 +16,8 @@ def _row(t, phase="mission", status="optimal"):
         waypoint_index=1, attitude_deg=(0.5, -1.0, 0.1), loop_period_ms=50.0, sent=True)
 
 
-def test_columns_start_with_contract_c4():
-    assert FLIGHT_LOG_COLUMNS[:len(C4_COLUMNS)] == C4_COLUMNS
+def test_columns_start_with_the_ones_the_reader_requires():
+    assert FLIGHT_LOG_COLUMNS[:len(READER_COLUMNS)] == READER_COLUMNS
 
 
 def test_rows_are_flushed_and_read_back(tmp_path):

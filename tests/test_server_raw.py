@@ -192,7 +192,7 @@ def test_sigterm_closes_the_log_with_whole_rows(tmp_path):
     assert "sitl-plant stopped" in proc.stderr
 
 
-def test_cli_help_lists_every_c2_option_and_bad_options_fail_clearly():
+def test_cli_help_lists_every_documented_option_and_bad_options_fail_clearly():
     out = subprocess.run([sys.executable, "-m", "sitl_plant", "--help"], capture_output=True,
                          text=True, timeout=30)
     assert out.returncode == 0

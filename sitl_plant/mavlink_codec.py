@@ -35,10 +35,6 @@ class LinkCodec:
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
 
-    def set_system_id(self, system_id: int) -> None:
-        """Change the sender system id of encoded frames."""
-        self._encoder.srcSystem = system_id
-
     def encode(self, message) -> bytes:
         """One MAVLink 2 frame; advances this link's sequence number."""
         data = message.pack(self._encoder)

@@ -100,13 +100,3 @@ def mode_from_request(main_mode: int, sub_mode: int) -> FlightMode | None:
             SUB_AUTO_RTL: FlightMode.AUTO_RTL,
         }.get(sub_mode)
     return None
-
-
-def mode_from_custom_mode(custom_mode: int) -> FlightMode | None:
-    """Decode HEARTBEAT.custom_mode (PX4 encoding) into a FlightMode the plant knows."""
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    for mode in FlightMode:
-        if mode.value[1:] == (main, sub):
-            return mode
-    return None

@@ -401,10 +401,6 @@ class PlantSession:
         """Where ``link`` currently sends."""
         return self._links[link].peer
 
-    def message_interval_s(self, link: str, msg_id: int) -> float | None:
-        """Current stream interval of ``msg_id`` on ``link`` (None = not streamed)."""
-        return self._links[link].schedule.interval_s(msg_id)
-
     @property
     def base_mode(self) -> int:
         flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED

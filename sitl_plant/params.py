@@ -15,6 +15,8 @@ from typing import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_plant.vehicle import VehicleParams
+
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
 
@@ -158,6 +160,75 @@ class ParamStore:
         if spec.max_value is not None and value > spec.max_value:
             raise ParamError(f"{spec.name}: {value} is above the maximum {spec.max_value}")
         return value
+
+
+def parameter_specs(vehicle: VehicleParams, instance: int, scenario_names: list[str]) -> list[ParamSpec]:
+    """The plant's parameter table: PX4 names and types, SIH physics, ArduPilot-style wind."""
+    scenario_max = max(len(scenario_names) - 1, -1)
+    return [
+        ParamSpec("MAV_SYS_ID", INT32, instance + 1, "MAVLink system id (takes effect at start)",
+                  1, 250, read_only=True),
+        ParamSpec("MAV_TYPE", INT32, mavlink.MAV_TYPE_QUADROTOR, "MAVLink vehicle type",
+                  read_only=True),
+        ParamSpec("SYS_AUTOSTART", INT32, 10040, "Airframe: SIH quadx", read_only=True),
+        ParamSpec("MPC_THR_HOVER", REAL32, round(vehicle.hover_thrust_norm, 6),
+                  "Hover thrust, normalised 0..1 (the plant's true value at start)", 0.1, 0.8),
+        ParamSpec("MPC_LAND_SPEED", REAL32, vehicle.position_control.land_speed_mps,
+                  "Landing descent speed, m/s (the plant's)", read_only=True),
+        ParamSpec("MPC_TKO_SPEED", REAL32, vehicle.position_control.takeoff_speed_mps,
+                  "Take-off climb speed, m/s (the plant's)", read_only=True),
+        ParamSpec("MIS_TAKEOFF_ALT", REAL32, 2.5, "Take-off height above home, m", 0.0, 100.0),
+        ParamSpec("COM_OF_LOSS_T", REAL32, 1.0, "Offboard signal loss timeout, s", 0.0, 60.0),
+        ParamSpec("COM_OBL_RC_ACT", INT32, 0,
+                  "Offboard loss action: 0 position, 1 altitude, 2 manual, 3 return, 4 land, "
+                  "5 hold, 6 terminate, 7 disarm", 0, 7),
+        ParamSpec("COM_RC_IN_MODE", INT32, 3,
+                  "Manual control input source (no RC exists in this plant)", 0, 4),
+        ParamSpec("COM_DISARM_LAND", REAL32, 2.0,
+                  "Auto-disarm this long after landing, s (<= 0: never)", -1.0, 20.0),
+        ParamSpec("COM_DISARM_PRFLT", REAL32, 10.0,
+                  "Auto-disarm if armed this long without taking off, s (<= 0: never)", -1.0, 60.0),
+        ParamSpec("SIH_MASS", REAL32, vehicle.mass_kg, "Vehicle mass, kg", read_only=True),
+        ParamSpec("SIH_IXX", REAL32, vehicle.inertia_kgm2[0], "Inertia about x, kg m^2",
+                  read_only=True),
+        ParamSpec("SIH_IYY", REAL32, vehicle.inertia_kgm2[1], "Inertia about y, kg m^2",
+                  read_only=True),
+        ParamSpec("SIH_IZZ", REAL32, vehicle.inertia_kgm2[2], "Inertia about z, kg m^2",
+                  read_only=True),
+        ParamSpec("SIH_T_MAX", REAL32, vehicle.rotor_thrust_max_n, "Max thrust per rotor, N",
+                  read_only=True),
+        ParamSpec("SIH_Q_MAX", REAL32, vehicle.rotor_torque_max_nm, "Max torque per rotor, N m",
+                  read_only=True),
+        ParamSpec("SIH_L_ROLL", REAL32, vehicle.arm_length_m, "Roll arm length, m",
+                  read_only=True),
+        ParamSpec("SIH_L_PITCH", REAL32, vehicle.arm_length_m, "Pitch arm length, m",
+                  read_only=True),
+        ParamSpec("SIH_KDV", REAL32, vehicle.drag_linear_n_per_mps, "Linear drag, N/(m/s)",
+                  read_only=True),
+        ParamSpec("SIH_KDW", REAL32, vehicle.drag_rotational_nm_per_radps,
+                  "Rotational drag, N m/(rad/s)", read_only=True),
+        ParamSpec("SIH_T_TAU", REAL32, vehicle.motor_time_constant_s, "Motor time constant, s",
+                  read_only=True),
+        ParamSpec("SIM_WIND_SPD", REAL32, 0.0, "Steady wind speed, m/s (N if SIM_WIND_ACTS=1)",
+                  0.0, 50.0),
+        ParamSpec("SIM_WIND_DIR", REAL32, 0.0,
+                  "Direction the wind comes from, deg clockwise from north", -360.0, 360.0),
+        ParamSpec("SIM_WIND_TURB", REAL32, 0.0, "Dryden turbulence sigma, m/s", 0.0, 20.0),
+        ParamSpec("SIM_GUST_SPD", REAL32, 0.0, "Square gust amplitude, m/s (N if force)",
+                  0.0, 50.0),
+        ParamSpec("SIM_GUST_START", REAL32, 0.0, "Gust start, s of simulated time", 0.0, None),
+        ParamSpec("SIM_GUST_END", REAL32, 0.0, "Gust end, s of simulated time", 0.0, None),
+        ParamSpec("SIM_WIND_ACTS", INT32, 0, "Wind acts as 0 air velocity (drag) or 1 force",
+                  0, 1),
+        ParamSpec("SIM_WIND_SCEN", INT32, -1,
+                  "Bundled scenario index (sorted names, see docs); -1 = from SIM_WIND_* or "
+                  "--scenario", -1, scenario_max),
+    ]
+
+
+#: Parameters whose change rebuilds the wind from SIM_WIND_* at once.
+WIND_PARAMS = frozenset({"SIM_WIND_SPD", "SIM_WIND_DIR", "SIM_WIND_TURB", "SIM_GUST_SPD",
+                         "SIM_GUST_START", "SIM_GUST_END", "SIM_WIND_ACTS"})
 
 
 def parse_param_assignment(text: str) -> tuple[str, str]:

@@ -21,10 +21,10 @@ import numpy as np
 
 from sitl_plant.groundtruth_log import GroundTruthLog
 from sitl_plant.impairment import ImpairmentConfig, LinkImpairment
-from sitl_plant.params import coerce_param_text, parse_param_assignment
+from sitl_plant.params import coerce_param_text, parameter_specs, parse_param_assignment
 from sitl_plant.plant import Plant
 from sitl_plant.scenario import list_scenarios, load_scenario
-from sitl_plant.session import PlantSession, SessionConfig, parameter_specs
+from sitl_plant.session import PlantSession, SessionConfig
 from sitl_plant.streams import LINK_GCS, LINK_OFFBOARD, LINKS
 from sitl_plant.telemetry import Home
 from sitl_plant.vehicle import load_vehicle

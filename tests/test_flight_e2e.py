@@ -13,15 +13,13 @@ from companion.logs import read_flight_log
 from conftest import SPEED, fly_on_plant, read_truth, takeoff_point
 
 # (scenario, controller, plant speed factor, bound on the mean |error| per axis over the last
-# second of the hold, m). The breeze needs integral action: plain MPC settles about 0.5 m off
-# target in it and the PID's integrator needs longer than the 5 s hold (0.3 m). The offset-free
-# MPC gets within a few cm in most runs but 0.2-0.4 m in some (the turbulence is met at a
-# different moment of each flight, and the observer is still converging at the end of the
-# hold), so the breeze bound says "flown and held in the wind", not "offset removed".
+# second of the hold, m). The paper's winds are small (0.1-0.5 N on 1 kg): the MPC ends within
+# about a centimetre. The breeze (3 m/s through drag, ~3 N) needs integral action: the
+# offset-free MPC removes the offset, the plain MPC keeps one of ~0.17 m east (asserted below).
 CASES = [
-    ("paper-gust", "mpc", SPEED, 0.15),
-    ("paper-gaussian", "mpc", SPEED, 0.15),
-    ("breeze", "mpc-offset-free", SPEED, 0.5),
+    ("paper-gust", "mpc", SPEED, 0.05),
+    ("paper-gaussian", "mpc", SPEED, 0.05),
+    ("breeze", "mpc-offset-free", SPEED, 0.03),
 ]
 
 
@@ -34,6 +32,16 @@ def test_paper_mission_lands_on_target(tmp_path, scenario, controller, speed, bo
     assert summary.stats.steps > 100 and summary.stats.solve_ms_p50 > 0.0
     _assert_landed_on_target(read_truth(plant.log_path), read_flight_log(summary.log_path),
                              scenario, bound_m)
+
+
+def test_plain_mpc_keeps_an_offset_in_the_breeze(tmp_path):
+    """Without the observer the breeze leaves the steady offset of the paper's MPC (east: the
+    wind blows from the west), which is what the offset-free case above removes."""
+    summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, scenario="breeze", controller="mpc",
+                                                 speed=SPEED))
+    assert summary.outcome == "landed", summary.events
+    error = _final_error(read_truth(plant.log_path), read_flight_log(summary.log_path))
+    assert error[1] > 0.08, f"final error N/E/D {error.round(3)} m"
 
 
 def test_demo_without_a_terminal_flies_lands_and_plots(tmp_path):
@@ -57,14 +65,20 @@ def _assert_landed_on_target(truth, flight, scenario, bound_m):
     assert truth["armed"][-1] == 0 and truth["landed"][-1] == 1   # landed and disarmed
     assert "OFFBOARD" in set(truth["mode"]) and truth["sp_rejected_count"][-1] == 0
 
-    # Final position error at the end of the +1 m N/E/up hold, on the plant's true state.
+    error = _final_error(truth, flight)
+    assert np.all(error < bound_m), f"final error N/E/D {error.round(3)} m in {scenario}"
+    # ... and the vehicle came down near where the mission ended, not somewhere else.
+    target = takeoff_point(truth) + np.array([1.0, 1.0, -3.0])
+    last = np.array([truth["pos_n_m"][-1], truth["pos_e_m"][-1]])
+    assert np.linalg.norm(last - target[:2]) < 1.0   # PX4 LAND drifts a little in wind
+
+
+def _final_error(truth, flight) -> np.ndarray:
+    """|mean position - target| per axis (m) over the last second of the +1 m N/E/up hold, on
+    the plant's true state."""
     mission_rows = flight["phase"] == "mission"
     t_end = flight["vehicle_time_s"][mission_rows][-1]
     window = (truth["t_s"] > t_end - 1.0) & (truth["t_s"] <= t_end)
     target = takeoff_point(truth) + np.array([1.0, 1.0, -3.0])
     pos = np.column_stack([truth["pos_n_m"], truth["pos_e_m"], truth["pos_d_m"]])[window]
-    error = np.abs(pos.mean(axis=0) - target)
-    assert np.all(error < bound_m), f"final error N/E/D {error.round(3)} m in {scenario}"
-    # ... and the vehicle came down near where the mission ended, not somewhere else.
-    last = np.array([truth["pos_n_m"][-1], truth["pos_e_m"][-1]])
-    assert np.linalg.norm(last - target[:2]) < 1.0   # PX4 LAND drifts a little in wind
+    return np.abs(pos.mean(axis=0) - target)

@@ -1,6 +1,7 @@
 """``companion bench``: MPC solve-time distribution over closed-loop steps, per horizon.
 
-Flies the linear model (the paper's plant, exact ZOH at ``control_dt_s``) in zero-mean Gaussian
+Flies the linear model (the paper's plant, exact ZOH at ``control_dt_s``, its input delayed by
+``latency_s`` as on the link the controller compensates for) in zero-mean Gaussian
 force wind through the paper's manoeuvre repeated (hover -> +1 m north, east and up -> back,
 every 5 s: ``step``) or the same corners joined by 1 m/s ramps with preview (``ramp``), and times every ``Controller.step`` with ``time.perf_counter`` (this command is a
 shell; the controllers themselves never read a clock). Prints p50/p99/max per configuration
@@ -14,6 +15,7 @@ import dataclasses
 import itertools
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -21,7 +23,7 @@ import time
 import numpy as np
 
 from companion.controllers import make_controller
-from companion.model import linear_model, step as model_step
+from companion.model import LinearModel, linear_model, step as model_step
 from companion.tuning import Tuning, TuningError, load_tuning
 
 HORIZONS = (5, 10, 20, 50, 100)
@@ -55,10 +57,37 @@ def bench_reference(scenario: str, t_s: float, preview_s: np.ndarray) -> np.ndar
     return np.hstack([frac[:, None] * _CORNER, (moving * _RAMP_SPEED_MPS)[:, None] * _CORNER])
 
 
+class DelayedPlant:
+    """The linear model (exact ZOH) whose input takes effect ``delay_s`` after it is sent: the
+    delay ``tuning.latency_s`` that the MPC and the LQR compensate for. Without it the
+    compensation predicts a motion that never happens and the loop chatters at the rate bound."""
+
+    def __init__(self, mass_kg: float, delay_s: float) -> None:
+        self.mass_kg, self.delay_s = mass_kg, delay_s
+        self._inputs: list[tuple[float, np.ndarray]] = [(-math.inf, np.zeros(3))]  # (effective at s, u)
+        self._models: dict[float, LinearModel] = {}  # ZOH model per piece length (s)
+
+    def advance(self, x: np.ndarray, t_s: float, dt_s: float, u: np.ndarray, d_mps2: np.ndarray) -> np.ndarray:
+        """Send ``u`` at ``t_s`` and integrate over ``[t_s, t_s + dt_s)``."""
+        self._inputs.append((t_s + self.delay_s, np.asarray(u, float)))
+        end = t_s + dt_s
+        while len(self._inputs) > 1 and self._inputs[1][0] <= t_s:
+            self._inputs.pop(0)
+        times = [t_s] + [te for te, _ in self._inputs[1:] if te < end] + [end]
+        for i, (a, b) in enumerate(zip(times[:-1], times[1:])):
+            if b - a > 1e-12:
+                key = round(b - a, 9)
+                if key not in self._models:
+                    self._models[key] = linear_model(self.mass_kg, key, "zoh")
+                x = model_step(self._models[key], x, self._inputs[i][1], d_mps2)
+        return x
+
+
 def closed_loop_times(tuning: Tuning, name: str, steps: int, seed: int = 0, scenario: str = "step") -> dict:
-    """Time ``steps`` closed-loop controller steps; returns the figures of one configuration."""
+    """Time ``steps`` closed-loop controller steps on the delayed linear plant; returns the figures
+    of one configuration."""
     controller = make_controller(name, tuning)
-    plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
+    plant = DelayedPlant(tuning.mass_kg, tuning.latency_s)
     rng = np.random.default_rng(seed)
     preview_s = np.arange(tuning.horizon_steps + 1) * tuning.ts_s
     x, u = np.zeros(6), np.zeros(3)
@@ -72,7 +101,8 @@ def closed_loop_times(tuning: Tuning, name: str, steps: int, seed: int = 0, scen
         fallbacks += out.fallback
         statuses[out.status] = statuses.get(out.status, 0) + 1
         u = out.u
-        x = model_step(plant, x, u, rng.normal(0.0, WIND_SIGMA_N, 3) / tuning.mass_kg)
+        x = plant.advance(x, k * tuning.control_dt_s, tuning.control_dt_s, u,
+                          rng.normal(0.0, WIND_SIGMA_N, 3) / tuning.mass_kg)
     ms = np.array(times) * 1e3
     it = np.array(iterations)
     return {
@@ -181,8 +211,10 @@ def main(argv: list[str] | None = None) -> int:
     horizons = [int(v) for v in args.horizons.split(",")]
     scenarios = args.scenarios.split(",")
     results = []
+    load_start = os.getloadavg()
     print(f"companion bench: {args.steps} closed-loop steps per row, control_dt_s={base.control_dt_s}, "
-          f"ts_s={base.ts_s}, eps_abs={base.osqp_eps_abs}, python {platform.python_version()}")
+          f"ts_s={base.ts_s}, latency_s={base.latency_s} (plant delay), eps_abs={base.osqp_eps_abs}, "
+          f"python {platform.python_version()}, load average {load_start[0]:.2f} {load_start[1]:.2f} {load_start[2]:.2f}")
     print(f"{'scenario':8s} {'configuration':24s} {'N':>4s} {'vars':>5s} {'rows':>5s} {'facets':>6s} {'p50 ms':>8s} "
           f"{'p99 ms':>8s} {'max ms':>8s} {'iter p50':>8s} {'iter p99':>8s} {'fallback':>8s}")
     for scenario, (label, name, terminal), n in itertools.product(scenarios, CONFIGS, horizons):
@@ -199,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{row['terminal_facets'] or 0:6d} {row['p50_ms']:8.3f} {row['p99_ms']:8.3f} "
               f"{row['max_ms']:8.3f} {row['iter_p50']:8.0f} {row['iter_p99']:8.0f} {row['fallbacks']:8d}",
               flush=True)
+    load_end = os.getloadavg()
+    print(f"load average at the end {load_end[0]:.2f} {load_end[1]:.2f} {load_end[2]:.2f}")
     growth = {}
     if len(horizons) > 1:
         print("growth with N (slope of log p50 vs log N; 1 = linear):")
@@ -217,6 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"tuning": args.tuning, "steps": args.steps, "results": results, "growth": growth,
+                       "load_average_start": load_start, "load_average_end": load_end,
                        "python": platform.python_version(), "machine": platform.machine()}, fh, indent=2)
     return 0
 

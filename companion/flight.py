@@ -30,7 +30,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -506,130 +506,163 @@ class _Flight:
 
     # transitions --------------------------------------------------------------------------
     async def advance(self, t: float, state: Any) -> None:
-        link, fc = self.link, self.cfg.flight
-        stage_t = t - self.stage_t0
-        if self.stage == "warmup" and stage_t >= fc.offboard_warmup_s:
-            self.offboard_task = asyncio.ensure_future(link.start_offboard())
-            self.set_stage("engage")
-        elif self.stage == "engage":
-            task = self.offboard_task
-            if task is not None and task.done() and task.exception() is not None:
-                self.event(f"OFFBOARD refused: {task.exception()}")
-                self.outcome = f"failed: {task.exception()}"
-                self.abort_to("land")
-            elif link.flight_mode == FlightMode.OFFBOARD:
-                self.offboard_confirmed = True
-                self.event("OFFBOARD engaged")
-                self.controller.reset()
-                self.climb_from = state.pos_ned_m.copy()
-                self.set_stage("climb")
-            elif stage_t > 7.0:
-                answer = ("no answer yet" if task is None or not task.done()
-                          else "request acknowledged")
-                self.outcome = f"failed: vehicle did not report OFFBOARD within 7 s ({answer})"
-                self.event(self.outcome)
-                self.abort_to("land")
-            elif task is not None and task.done() and stage_t > 2.0 * self.offboard_attempts \
-                    and self.offboard_attempts < 3:
-                # PX4 acks DO_SET_MODE twice (ACCEPTED, then the real result) and MAVSDK returns
-                # on the first: a refusal shows only as no OFFBOARD in the heartbeat. Ask again.
-                self.offboard_attempts += 1
-                self.offboard_task = asyncio.ensure_future(link.start_offboard())
-        elif self.stage == "climb":
-            # The mission starts once the vehicle is at the start and settled there, or, for a
-            # controller with a steady-state offset (no integral action, in wind), once the
-            # climb reference has arrived and the vehicle has stopped moving.
-            start = self.origin + np.asarray(self.o.mission.start.pos_ned_m)
-            offset = float(np.linalg.norm(state.pos_ned_m - start))
-            climb_s = float(np.linalg.norm(start - self.climb_from)) / fc.takeoff_speed_mps
-            still = stage_t > climb_s and float(np.linalg.norm(state.vel_ned_mps)) < 0.15
-            if offset < fc.start_tolerance_m or still:
-                self.settled_since = self.settled_since if self.settled_since is not None else t
-                if t - self.settled_since >= fc.start_settle_s:
-                    self.mission_t0 = t
-                    note = "" if offset < fc.start_tolerance_m else \
-                        f" (settled {offset:.2f} m from it)"
-                    self.event(f"mission start reached: {self.o.mission.name}{note}")
-                    self.set_stage("mission", "mission")
-            else:
-                self.settled_since = None
-            if self.stage == "climb" and stage_t > fc.start_timeout_s:
-                self.outcome = "aborted: mission start not reached"
-                self.event(f"{self.outcome} within {fc.start_timeout_s:g} s")
-                self.enter_hold()
-        elif self.stage == "mission":
-            assert self.mission_ref is not None
-            if t - self.mission_t0 >= self.mission_ref.duration_s:
-                self.mission_completed = True
-                self.event("mission complete, descending")
-                self.descend_from = self.mission_ref.sample(self.mission_ref.duration_s).x_ref[:3]
-                self.set_stage("descend", "land")
-        elif self.stage == "descend":
-            target = self.descend_target()
-            travel = np.linalg.norm(target - self.descend_from) / fc.land_speed_mps
-            height = self.origin[2] - state.pos_ned_m[2]
-            if stage_t >= travel and (height <= fc.land_handover_height_m + 0.15
-                                      or stage_t >= travel + 3.0):
-                self.event(f"handing over to PX4 LAND at {height:.2f} m")
-                self.watchdog.pause()
-                self.stop_streaming(hold=True)
-                self.start_command(self._after(self.command_task, link.land()))
-                self.set_stage("px4-land")
-        elif self.stage == "hold":
-            if stage_t >= self.cfg.safety.hold_before_land_s and link.in_air:
-                if link.flight_mode in (FlightMode.HOLD, FlightMode.OFFBOARD):
-                    self.event("hold time over: PX4 LAND")
-                    self.start_command(self._after(self.command_task, link.land()))
-                    self.set_stage("px4-land", "land")
-                else:   # someone else flies it now
-                    self.event(f"vehicle in {mode_name(link.flight_mode)}: not commanding, "
-                               "observing until landed")
-                    self.set_stage("yielded", "abort")
-            elif link.on_ground and stage_t > 0.5:
-                self.set_stage("disarm")
-        elif self.stage == "px4-land":
-            retry_due = stage_t > 3.0 * (self.land_attempts + 1)
-            if link.on_ground:
-                self.set_stage("disarm", "land" if self.phase == "land" else self.phase)
-            elif (retry_due and link.flight_mode not in (FlightMode.LAND, None)
-                  and link.flight_mode in (FlightMode.HOLD, FlightMode.OFFBOARD)
-                  and self.land_attempts < 5
-                  and (self.command_task is None or self.command_task.done())):
-                self.land_attempts += 1      # LAND was refused or lost: ask again
-                self.event(f"vehicle still in {mode_name(link.flight_mode)}: PX4 LAND again")
-                self.start_command(link.land())
-            elif stage_t > fc.landed_timeout_s:
-                self.outcome = (self.outcome or "aborted") + "; landing not confirmed"
-                self.event("landing not confirmed in time")
-                self.set_stage("done")
-        elif self.stage == "yielded":
-            if link.on_ground and link.armed is False:
-                self.set_stage("done", "done")
-        elif self.stage == "lost":
-            if link.telemetry_age_s() < 0.5:
-                self.event(f"link: vehicle back ({mode_name(link.flight_mode)}, "
-                           f"{'in air' if link.in_air else 'on the ground'}); observing")
-                self.outcome += "; vehicle returned"
-                self.set_stage("yielded", "abort")
-            elif time.monotonic() - self._lost_since() > self.cfg.safety.reattach_timeout_s:
-                self.event("vehicle did not come back")
-                self.outcome += "; vehicle not seen again"
-                self.set_stage("done", "abort")
-        elif self.stage == "disarm":
-            # PX4 disarms by itself after landing (COM_DISARM_LAND); ask only if it does not.
-            if link.armed is False:
-                self.set_stage("done", "done")
-            elif stage_t > 1.0 + self.disarm_attempts and (
-                    self.command_task is None or self.command_task.done()):
-                if self.disarm_attempts >= 5:
-                    self.event("disarm not confirmed")
-                    self.set_stage("done")
-                else:
-                    self.disarm_attempts += 1
-                    self.start_command(link.disarm())
+        """The transitions out of the current stage at clock time `t`, s."""
+        handler = self._STAGE_TRANSITIONS.get(self.stage)
+        if handler is not None:
+            handler(self, t, t - self.stage_t0, state)
 
-    def _lost_since(self) -> float:
-        return self.link.last_rx_wall_s
+    def _from_warmup(self, t: float, stage_t: float, state: Any) -> None:
+        if stage_t >= self.cfg.flight.offboard_warmup_s:
+            self.offboard_task = asyncio.ensure_future(self.link.start_offboard())
+            self.set_stage("engage")
+
+    def _from_engage(self, t: float, stage_t: float, state: Any) -> None:
+        link = self.link
+        task = self.offboard_task
+        if task is not None and task.done() and task.exception() is not None:
+            self.event(f"OFFBOARD refused: {task.exception()}")
+            self.outcome = f"failed: {task.exception()}"
+            self.abort_to("land")
+        elif link.flight_mode == FlightMode.OFFBOARD:
+            self.offboard_confirmed = True
+            self.event("OFFBOARD engaged")
+            self.controller.reset()
+            self.climb_from = state.pos_ned_m.copy()
+            self.set_stage("climb")
+        elif stage_t > 7.0:
+            answer = ("no answer yet" if task is None or not task.done()
+                      else "request acknowledged")
+            self.outcome = f"failed: vehicle did not report OFFBOARD within 7 s ({answer})"
+            self.event(self.outcome)
+            self.abort_to("land")
+        elif task is not None and task.done() and stage_t > 2.0 * self.offboard_attempts \
+                and self.offboard_attempts < 3:
+            # PX4 acks DO_SET_MODE twice (ACCEPTED, then the real result) and MAVSDK returns
+            # on the first: a refusal shows only as no OFFBOARD in the heartbeat. Ask again.
+            self.offboard_attempts += 1
+            self.offboard_task = asyncio.ensure_future(link.start_offboard())
+
+    def _from_climb(self, t: float, stage_t: float, state: Any) -> None:
+        fc = self.cfg.flight
+        # The mission starts once the vehicle is at the start and settled there, or, for a
+        # controller with a steady-state offset (no integral action, in wind), once the
+        # climb reference has arrived and the vehicle has stopped moving.
+        start = self.origin + np.asarray(self.o.mission.start.pos_ned_m)
+        offset = float(np.linalg.norm(state.pos_ned_m - start))
+        climb_s = float(np.linalg.norm(start - self.climb_from)) / fc.takeoff_speed_mps
+        still = stage_t > climb_s and float(np.linalg.norm(state.vel_ned_mps)) < 0.15
+        if offset < fc.start_tolerance_m or still:
+            self.settled_since = self.settled_since if self.settled_since is not None else t
+            if t - self.settled_since >= fc.start_settle_s:
+                self.mission_t0 = t
+                note = "" if offset < fc.start_tolerance_m else \
+                    f" (settled {offset:.2f} m from it)"
+                self.event(f"mission start reached: {self.o.mission.name}{note}")
+                self.set_stage("mission", "mission")
+        else:
+            self.settled_since = None
+        if self.stage == "climb" and stage_t > fc.start_timeout_s:
+            self.outcome = "aborted: mission start not reached"
+            self.event(f"{self.outcome} within {fc.start_timeout_s:g} s")
+            self.enter_hold()
+
+    def _from_mission(self, t: float, stage_t: float, state: Any) -> None:
+        assert self.mission_ref is not None
+        if t - self.mission_t0 >= self.mission_ref.duration_s:
+            self.mission_completed = True
+            self.event("mission complete, descending")
+            self.descend_from = self.mission_ref.sample(self.mission_ref.duration_s).x_ref[:3]
+            self.set_stage("descend", "land")
+
+    def _from_descend(self, t: float, stage_t: float, state: Any) -> None:
+        link = self.link
+        fc = self.cfg.flight
+        target = self.descend_target()
+        travel = np.linalg.norm(target - self.descend_from) / fc.land_speed_mps
+        height = self.origin[2] - state.pos_ned_m[2]
+        if stage_t >= travel and (height <= fc.land_handover_height_m + 0.15
+                                  or stage_t >= travel + 3.0):
+            self.event(f"handing over to PX4 LAND at {height:.2f} m")
+            self.watchdog.pause()
+            self.stop_streaming(hold=True)
+            self.start_command(self._after(self.command_task, link.land()))
+            self.set_stage("px4-land")
+
+    def _from_hold(self, t: float, stage_t: float, state: Any) -> None:
+        link = self.link
+        if stage_t >= self.cfg.safety.hold_before_land_s and link.in_air:
+            if link.flight_mode in (FlightMode.HOLD, FlightMode.OFFBOARD):
+                self.event("hold time over: PX4 LAND")
+                self.start_command(self._after(self.command_task, link.land()))
+                self.set_stage("px4-land", "land")
+            else:   # someone else flies it now
+                self.event(f"vehicle in {mode_name(link.flight_mode)}: not commanding, "
+                           "observing until landed")
+                self.set_stage("yielded", "abort")
+        elif link.on_ground and stage_t > 0.5:
+            self.set_stage("disarm")
+
+    def _from_px4_land(self, t: float, stage_t: float, state: Any) -> None:
+        link = self.link
+        fc = self.cfg.flight
+        retry_due = stage_t > 3.0 * (self.land_attempts + 1)
+        if link.on_ground:
+            self.set_stage("disarm", "land" if self.phase == "land" else self.phase)
+        elif (retry_due and link.flight_mode not in (FlightMode.LAND, None)
+              and link.flight_mode in (FlightMode.HOLD, FlightMode.OFFBOARD)
+              and self.land_attempts < 5
+              and (self.command_task is None or self.command_task.done())):
+            self.land_attempts += 1      # LAND was refused or lost: ask again
+            self.event(f"vehicle still in {mode_name(link.flight_mode)}: PX4 LAND again")
+            self.start_command(link.land())
+        elif stage_t > fc.landed_timeout_s:
+            self.outcome = (self.outcome or "aborted") + "; landing not confirmed"
+            self.event("landing not confirmed in time")
+            self.set_stage("done")
+
+    def _from_yielded(self, t: float, stage_t: float, state: Any) -> None:
+        link = self.link
+        if link.on_ground and link.armed is False:
+            self.set_stage("done", "done")
+
+    def _from_lost(self, t: float, stage_t: float, state: Any) -> None:
+        link = self.link
+        if link.telemetry_age_s() < 0.5:
+            self.event(f"link: vehicle back ({mode_name(link.flight_mode)}, "
+                       f"{'in air' if link.in_air else 'on the ground'}); observing")
+            self.outcome += "; vehicle returned"
+            self.set_stage("yielded", "abort")
+        elif link.telemetry_age_s() > self.cfg.safety.reattach_timeout_s:
+            self.event("vehicle did not come back")
+            self.outcome += "; vehicle not seen again"
+            self.set_stage("done", "abort")
+
+    def _from_disarm(self, t: float, stage_t: float, state: Any) -> None:
+        link = self.link
+        # PX4 disarms by itself after landing (COM_DISARM_LAND); ask only if it does not.
+        if link.armed is False:
+            self.set_stage("done", "done")
+        elif stage_t > 1.0 + self.disarm_attempts and (
+                self.command_task is None or self.command_task.done()):
+            if self.disarm_attempts >= 5:
+                self.event("disarm not confirmed")
+                self.set_stage("done")
+            else:
+                self.disarm_attempts += 1
+                self.start_command(link.disarm())
+
+    _STAGE_TRANSITIONS: dict[str, Callable[["_Flight", float, float, Any], None]] = {
+        "warmup": _from_warmup,
+        "engage": _from_engage,
+        "climb": _from_climb,
+        "mission": _from_mission,
+        "descend": _from_descend,
+        "hold": _from_hold,
+        "px4-land": _from_px4_land,
+        "yielded": _from_yielded,
+        "lost": _from_lost,
+        "disarm": _from_disarm,
+    }
 
     async def _after(self, previous: asyncio.Task | None, aw: Any) -> None:
         if previous is not None:

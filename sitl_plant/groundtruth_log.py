@@ -32,7 +32,7 @@ _UNITS = (
     "roll/pitch/yaw_rad: Z-Y-X Euler angles of q_ned_frd (FRD body to NED), rad",
     "q_w..q_z: attitude quaternion q_ned_frd, scalar first",
     "rate_*_radps: body rates, FRD, rad/s",
-    "wind_force_*_n: wind force on the centre of mass, NED, N",
+    "wind_force_*_n: whole force of the wind on the vehicle (force-acting wind + the drag change of the air velocity), NED, N",
     "wind_vel_*_mps: air velocity (wind) acting through drag, NED, m/s",
     "sp_*: attitude setpoint and collective thrust (0..1) the inner loop tracks",
     "rotorN_n: rotor thrusts, N, PX4 quadx order (1 FR, 2 RL, 3 FL, 4 RR)",

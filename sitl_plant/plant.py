@@ -75,7 +75,10 @@ class GroundTruth:
     rates_frd_radps: Vec3
     rotor_thrust_n: tuple[float, float, float, float]
     wind_force_ned_n: Vec3
+    """The whole force of the wind (N): force-acting components plus the drag change that the
+    air velocity causes at the vehicle's velocity."""
     wind_velocity_ned_mps: Vec3
+    """The air velocity (m/s) of the velocity-acting components."""
     sp_q_ned_frd: Quat
     sp_thrust_norm: float
 
@@ -315,7 +318,7 @@ class Plant:
 
     @property
     def wind_now(self) -> tuple[np.ndarray, np.ndarray]:
-        """(force_ned_n, air_velocity_ned_mps) of the last physics step."""
+        """(force_ned_n, air_velocity_ned_mps) of the last physics step (see GroundTruth)."""
         return np.array(self._wind_force), np.array(self._wind_air)
 
     @property
@@ -356,6 +359,19 @@ class Plant:
             an, ae, ad = an + w[0], ae + w[1], ad + w[2]
         return (fn, fe, fd), (an, ae, ad)
 
+    def _force_of_wind(self, force: Vec3, air: Vec3) -> Vec3:
+        """The whole force the wind exerts (N, NED): the force-acting components plus what the
+        air velocity changes in the drag at the vehicle's current velocity."""
+        if air == (0.0, 0.0, 0.0):
+            return force
+        x = self._x
+        kv, kv2 = self.vehicle.drag_linear_n_per_mps, self.vehicle.drag_quadratic_n_per_mps2
+        v = (x[VN], x[VE], x[VD])
+        rel = (v[0] - air[0], v[1] - air[1], v[2] - air[2])
+        speed_rel, speed = math.sqrt(sum(c * c for c in rel)), math.sqrt(sum(c * c for c in v))
+        return tuple(f - (kv + kv2 * speed_rel) * r + (kv + kv2 * speed) * vi
+                     for f, r, vi in zip(force, rel, v))
+
     def _advance_takeoff_reference(self, dt: float) -> None:
         """Move the take-off setpoint up at MPC_TKO_SPEED, braking at 1 m/s² before the target
         (a smooth reference as PX4's take-off trajectory, so the climb rate is the set one)."""
@@ -372,7 +388,7 @@ class Plant:
         x, dt = self._x, self.dt_s
         t_wind = self.time_s - self._scenario_origin_s
         force, air = self._sample_wind(t_wind, self.ground_d_m - x[PD])
-        self._wind_force, self._wind_air = force, air
+        self._wind_force, self._wind_air = self._force_of_wind(force, air), air
 
         mode = self._mode
         q = (x[6], x[7], x[8], x[9])
@@ -405,5 +421,5 @@ class Plant:
         self._steps += 1
         return GroundTruth(self.time_s, mode, self._landed, (xn[0], xn[1], xn[2]),
                            (xn[3], xn[4], xn[5]), self._acc, (xn[6], xn[7], xn[8], xn[9]),
-                           (xn[10], xn[11], xn[12]), rotors, force, air, self._q_sp,
+                           (xn[10], xn[11], xn[12]), rotors, self._wind_force, air, self._q_sp,
                            self._thrust_sp)

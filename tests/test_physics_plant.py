@@ -215,7 +215,9 @@ def test_dryden_as_force_is_the_drag_force_of_the_same_air_at_rest():
     k = VEHICLE.drag_linear_n_per_mps
     for a, f in zip(air[::50], force[::50]):
         np.testing.assert_allclose(np.multiply(k, a.wind_velocity_ned_mps), f.wind_force_ned_n)
-        assert f.wind_velocity_ned_mps == (0.0, 0.0, 0.0) and a.wind_force_ned_n == (0.0, 0.0, 0.0)
+        assert f.wind_velocity_ned_mps == (0.0, 0.0, 0.0)
+        # the air's whole force is its drag change, k·w for linear drag at any vehicle velocity
+        np.testing.assert_allclose(a.wind_force_ned_n, np.multiply(k, a.wind_velocity_ned_mps))
     east = np.mean([a.wind_velocity_ned_mps[1] for a in air])
     assert 1.0 < east < 3.5  # wind from the west, about 2.1 m/s mean at 10 ft
 
@@ -254,3 +256,18 @@ def test_position_hold_survives_the_strongest_bundled_turbulence():
     assert max(error) < 2.5 and np.mean(error[5000:]) < 1.0
     assert max(tilt) <= VEHICLE.position_control.tilt_max_deg + 2.0
     assert not any(t.landed for t in truth)
+
+
+def test_ground_truth_force_of_a_velocity_wind_is_its_drag_change():
+    """A breeze acts through drag; the ground truth reports the force it exerts (k_v·w at rest)."""
+    plant = Plant(VEHICLE, load_scenario("breeze"))
+    plant.place((0, 0, -5.0))
+    plant.command_attitude((1.0, 0.0, 0.0, 0.0), VEHICLE.hover_thrust_norm)
+    last = plant.advance(0.01)[-1]
+    air = np.array(last.wind_velocity_ned_mps)
+    assert np.linalg.norm(air) == pytest.approx(3.0, rel=1e-6)
+    k = VEHICLE.drag_linear_n_per_mps + VEHICLE.drag_quadratic_n_per_mps2 * 3.0
+    # the vehicle barely moved in 10 ms: the wind's force is the drag of the air on it at rest
+    np.testing.assert_allclose(last.wind_force_ned_n, k * air, atol=0.05)
+    force_now, _ = plant.wind_now
+    np.testing.assert_allclose(force_now, last.wind_force_ned_n)

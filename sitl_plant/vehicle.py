@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import typing
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -68,16 +69,15 @@ def dataclass_from_table(cls: type, table: Mapping[str, Any], prefix: str = "") 
     """
     if not isinstance(table, Mapping):
         raise ConfigError(f"{prefix.rstrip('.') or 'table'}: must be a table, got {table!r}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    names = {f.name for f in dataclasses.fields(cls)}
+    types = typing.get_type_hints(cls)
     kwargs: dict[str, Any] = {}
     for key, value in table.items():
-        if key not in fields:
-            known = ", ".join(sorted(fields))
+        if key not in names:
+            known = ", ".join(sorted(names))
             raise ConfigError(f"{prefix}{key}: unknown field (known: {known})")
-        ftype = fields[key].type
-        sub = _NESTED.get(ftype if isinstance(ftype, str) else getattr(ftype, "__name__", ""))
-        if sub is not None:
-            kwargs[key] = dataclass_from_table(sub, value, f"{prefix}{key}.")
+        if dataclasses.is_dataclass(types[key]):
+            kwargs[key] = dataclass_from_table(types[key], value, f"{prefix}{key}.")
         elif isinstance(value, list):
             kwargs[key] = tuple(value)
         else:
@@ -88,9 +88,6 @@ def dataclass_from_table(cls: type, table: Mapping[str, Any], prefix: str = "") 
         if prefix and not str(exc).startswith(prefix):
             raise ConfigError(f"{prefix}{exc}") from None
         raise
-
-
-_NESTED: dict[str, type] = {}
 
 
 # --- controller gains ------------------------------------------------------------------------------
@@ -238,12 +235,6 @@ class VehicleParams:
     def hover_thrust_norm(self) -> float:
         """Normalised collective thrust that balances the weight, m·g/(4·T_max) (MPC_THR_HOVER)."""
         return self.mass_kg * self.gravity_mps2 / self.thrust_max_n
-
-
-_NESTED.update({
-    "AttitudeControlParams": AttitudeControlParams,
-    "PositionControlParams": PositionControlParams,
-})
 
 
 def vehicle_from_dict(table: Mapping[str, Any]) -> VehicleParams:

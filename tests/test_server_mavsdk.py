@@ -14,13 +14,12 @@ import pytest
 
 from server_harness import PlantProcess, free_udp_port
 
-mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync  # noqa: E402
-from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
-from mavsdk.plugins.telemetry import FlightMode, LandedState  # noqa: E402
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.telemetry import FlightMode, LandedState
 
 SPEED = 2.0
 HOVER = 1.0 * 9.80665 / 20.0  # bundled quadx: m g / (4 T_max)

@@ -178,7 +178,9 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
     - limits and attitude: max_tilt_deg (mission), max_tilt_flight_deg (takeoff to landing),
       final_tilt_deg (last second), tilt_violation_s, vel_violation_s (per axis);
       attitude_lag_ms and attitude_error_rms_deg (true attitude against the setpoint the plant
-      tracks, mission); wind_force_mean_n (per axis, last second);
+      tracks, mission); wind_force_mean_n (per axis, last second); the controller's inputs
+      input_peak_deg and input_final_deg (larger of |roll|, |pitch|: peak in the mission, mean
+      over its last second) and dc_final_n;
     - loop: loop_rate_hz, solve_ms_p50/p99/max, state_age_ms_p50/p99, missed_deadlines,
       fallbacks, relaxed_steps, loop_period_ms_p50/max (vehicle ms between control steps),
       timing_degraded (0/1, see DEGRADED_PERIOD_RATIO);
@@ -193,6 +195,7 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
     out: dict[str, float] = {}
     out.update(_tracking_figures(trace, tilt_limit_deg, velocity_limit_mps))
     out.update(_attitude_figures(trace, truth))
+    out.update(_input_figures(flight))
     out.update(_loop_figures(flight))
     out.update(_link_figures(truth))
     return {k: float(v) for k, v in out.items()}
@@ -251,6 +254,20 @@ def _attitude_figures(trace, truth) -> dict[str, float]:
         col = truth[f"wind_force_{axis}_n"]
         out[f"wind_force_mean_n.{axis}"] = float(np.mean(col[final])) if final.any() else nan
     return out
+
+
+def _input_figures(flight, window_s: float = 1.0) -> dict[str, float]:
+    """The controller's own inputs over the mission, as the paper's Fig. 4 B shows them."""
+    nan = float("nan")
+    mission = flight["phase"] == "mission"
+    if not mission.any():
+        return dict(input_peak_deg=nan, input_final_deg=nan, dc_final_n=nan)
+    t = flight["vehicle_time_s"]
+    tilt_in = np.degrees(np.maximum(np.abs(flight["u_roll_rad"]), np.abs(flight["u_pitch_rad"])))
+    final = mission & (t >= t[mission][-1] - window_s)
+    return dict(input_peak_deg=float(np.nanmax(tilt_in[mission])),
+                input_final_deg=float(np.nanmean(tilt_in[final])),
+                dc_final_n=float(np.nanmean(flight["u_dc_n"][final])))
 
 
 def _loop_figures(flight) -> dict[str, float]:
@@ -618,6 +635,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{100 * rms:.1f} cm; {r.wall_s:.1f} s wall", flush=True)
 
     t0 = time.monotonic()
+    load_start = os.getloadavg()[0]
     print(f"companion evaluate: {len(specs)} flights, {args.jobs} in parallel, speed factor "
           f"{args.speed_factor:g}", flush=True)
     with tempfile.TemporaryDirectory(prefix="companion-evaluate-") as tmp:
@@ -628,7 +646,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from companion.report import EvaluationRun, write_outputs
         run = EvaluationRun(command=command, speed_factor=args.speed_factor, jobs=args.jobs,
                             seeds=seeds, cases=cases, controllers=controllers,
-                            wall_s=wall_s, results=results)
+                            wall_s=wall_s, results=results,
+                            load_average=(load_start, os.getloadavg()[0]))
         written = write_outputs(run, args.out)
     for path in written:
         print(f"wrote {path}")

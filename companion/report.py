@@ -85,6 +85,8 @@ class EvaluationRun:
     wall_s: float
     results: list["FlightResult"]
     commit: str = field(default="")
+    load_average: tuple[float, float] = (float("nan"), float("nan"))
+    """The machine's 1-minute load average when the run started and when it ended."""
 
 
 @dataclass(frozen=True)
@@ -285,7 +287,8 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
         f"- Command: `{run.command}`" + (f" (commit {run.commit})" if run.commit else ""),
         f"- {len(run.results)} flights ({len(main)} in the tables, the rest are checks), "
         f"{run.jobs} in parallel, plant speed factor {run.speed_factor:g}, {_seeds_text(run)}; "
-        f"{run.wall_s:.0f} s wall.",
+        f"{run.wall_s:.0f} s wall; 1-minute load average {run.load_average[0]:.1f} at the "
+        f"start, {run.load_average[1]:.1f} at the end (2 cores).",
         "- Every flight: bundled plant server ⇄ MAVLink (UDP 127.0.0.1) ⇄ MAVSDK ⇄ "
         "`companion.flight.fly`, control loop on the vehicle clock. Figures are measured on the "
         "**plant's ground-truth log**.",
@@ -339,11 +342,15 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
                 ("offset at the end (ss error 3-D) [cm]",
                  "none after the gust" if gust else "some remains (future work: LQI)",
                  s("ss_error_3d_m", scale=100, digits=1), ""),
-                ("tilt held at the end [deg]",
-                 "inputs back to zero" if gust else "non-zero attitude remains",
-                 s("final_tilt_deg", digits=1), ""),
-                ("peak tilt in the mission [deg]", "≈ 30° then ≈ 5°", s("max_tilt_deg", digits=1),
-                 ""),
+                ("peak roll / pitch input [deg]", "≈ 30°", s("input_peak_deg", digits=1), ""),
+                ("roll / pitch input at the end [deg]",
+                 "back to zero" if gust else ("≈ 5°, non-zero" if case == "paper-constant"
+                                              else "non-zero"),
+                 s("input_final_deg", digits=1), ""),
+                ("Δc at the end [N]", "≈ −0.5 (does not follow from Eq. 1)",
+                 s("dc_final_n", digits=2), ""),
+                ("true tilt: peak / held at the end [deg]", "not reported",
+                 f"{s('max_tilt_deg', digits=1)} / {s('final_tilt_deg', digits=1)}", ""),
                 ("hold RMS 3-D [cm]", "not reported", s("hold_rms_3d_m", scale=100, digits=1),
                  ""),
                 ("attitude loop: lag [ms] / error RMS [deg]", "ideal (assumed)",
@@ -602,6 +609,7 @@ def results_json(run: EvaluationRun) -> dict:
         "command": run.command, "commit": run.commit, "speed_factor": run.speed_factor,
         "jobs": run.jobs, "seeds": run.seeds, "cases": run.cases,
         "controllers": run.controllers, "wall_s": run.wall_s,
+        "load_average": list(run.load_average),
         "aggregates": agg,
         "paper": {c: paper_verdicts(agg, c) for c in run.cases if c.startswith("paper")},
         "offset_free_claim": offset_claim(agg),

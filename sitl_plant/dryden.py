@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl_plant.vehicle import ConfigError, check_finite, check_non_negative, check_positive
+from sitl_plant.config import ConfigError, check_finite, check_non_negative, check_positive
 
 Vec3 = tuple[float, float, float]
 

@@ -19,8 +19,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
+from sitl_plant.config import ConfigError, dataclass_from_table
 from sitl_plant.dryden import DrydenTurbulence
-from sitl_plant.vehicle import ConfigError, dataclass_from_table
 from sitl_plant.wind import ConstantWind, GaussianWind, SquareGust, WindComponent
 
 __all__ = ["Scenario", "ScenarioError", "list_scenarios", "load_scenario", "scenario_from_dict"]

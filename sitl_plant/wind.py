@@ -20,8 +20,8 @@ from typing import TYPE_CHECKING, Literal, Protocol
 
 import numpy as np
 
+from sitl_plant.config import ConfigError, check_finite, check_non_negative, check_triple
 from sitl_plant.dryden import DrydenTurbulence
-from sitl_plant.vehicle import ConfigError, check_finite, check_non_negative, check_triple
 
 if TYPE_CHECKING:
     from sitl_plant.scenario import Scenario

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sitl_plant.dryden import DrydenTurbulence, mil_f_8785c_low_altitude
-from sitl_plant.vehicle import ConfigError
+from sitl_plant.config import ConfigError
 
 FT = 0.3048
 DT_S = 0.002

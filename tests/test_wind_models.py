@@ -7,7 +7,7 @@ import pytest
 
 from sitl_plant.dryden import DrydenTurbulence
 from sitl_plant.scenario import Scenario, list_scenarios, load_scenario, scenario_from_dict
-from sitl_plant.vehicle import ConfigError
+from sitl_plant.config import ConfigError
 from sitl_plant.wind import (ConstantWind, GaussianWind, SquareGust, WindComponent,
                              wind_from_direction, wind_from_params)
 

@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 import typing
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, TypeVar
+
+T = TypeVar("T")
 
 
 class ConfigError(ValueError):
@@ -77,3 +80,15 @@ def dataclass_from_table(cls: type, table: Mapping[str, Any], prefix: str = "") 
         if prefix and not str(exc).startswith(prefix):
             raise ConfigError(f"{prefix}{exc}") from None
         raise
+
+
+def from_toml(text: str, where: str, build: Callable[[Mapping[str, Any]], T]) -> T:
+    """Parse the TOML ``text`` and ``build`` a value from it; errors start with ``where``."""
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+    try:
+        return build(table)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None

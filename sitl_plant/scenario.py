@@ -13,13 +13,12 @@ docs/wind-scenarios.md for what each one means.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-from sitl_plant.config import ConfigError, dataclass_from_table
+from sitl_plant.config import ConfigError, dataclass_from_table, from_toml
 from sitl_plant.dryden import DrydenTurbulence
 from sitl_plant.wind import ConstantWind, GaussianWind, SquareGust, WindComponent
 
@@ -145,11 +144,4 @@ def load_scenario(name_or_path: str) -> Scenario:
             raise ConfigError(f"scenario {name_or_path!r}: neither a bundled scenario "
                               f"({', '.join(list_scenarios())}) nor a file")
         text, where, default_name = path.read_text(), path.name, path.stem
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
-    try:
-        return scenario_from_dict(table, default_name)
-    except ConfigError as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+    return from_toml(text, where, lambda table: scenario_from_dict(table, default_name))

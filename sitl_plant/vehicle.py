@@ -8,7 +8,6 @@ naming the field.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -16,7 +15,7 @@ from typing import Any, Mapping
 
 from sitl_plant.config import (ConfigError, check_fields, check_finite, check_non_negative,
                                check_non_negative_triple, check_positive, check_triple,
-                               dataclass_from_table)
+                               dataclass_from_table, from_toml)
 
 GRAVITY_MPS2 = 9.80665  # PX4's CONSTANTS_ONE_G
 
@@ -184,11 +183,4 @@ def load_vehicle(path: str | None = None) -> VehicleParams:
         except OSError as exc:
             raise ConfigError(f"{path}: cannot read vehicle file ({exc.strerror})") from None
         where = Path(path).name
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
-    try:
-        return vehicle_from_dict(table)
-    except ConfigError as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+    return from_toml(text, where, vehicle_from_dict)

@@ -208,7 +208,7 @@ class _Flight:
             setpoint_timeout_s=self.cfg.safety.setpoint_timeout_s,
             telemetry_timeout_s=self.cfg.safety.telemetry_timeout_s,
             period_wall_s=self.cfg.safety.watchdog_period_wall_s,
-            on_trip=self._watchdog_tripped)
+            on_trip=self._watchdog_tripped, wall=link.wall)
         self.loop = asyncio.get_running_loop()
 
     # events -----------------------------------------------------------------------------

@@ -18,10 +18,9 @@ the clock's rate. Because the thread does not need the event loop, a frozen loop
 from __future__ import annotations
 
 import threading
-import time
 from typing import Callable
 
-from companion.clock import Clock
+from companion.clock import Clock, WallClock
 
 
 class Watchdog:
@@ -32,10 +31,10 @@ class Watchdog:
                  telemetry_age_wall_s: Callable[[], float], *, setpoint_timeout_s: float = 0.5,
                  telemetry_timeout_s: float = 1.0, period_wall_s: float = 0.01,
                  min_timeout_wall_s: float = 0.1,
-                 on_trip: Callable[[str], None] | None = None,
-                 wall_now_s: Callable[[], float] = time.monotonic) -> None:
+                 on_trip: Callable[[str], None] | None = None, wall: Clock | None = None) -> None:
         """`close_stream(reason)`: blocking; stops setpoints and MAVSDK's re-sending.
-        `on_trip(reason)`: called from the watchdog thread after the stream was closed."""
+        `on_trip(reason)`: called from the watchdog thread after the stream was closed.
+        `wall`: the host clock the telemetry age is measured on (default: monotonic)."""
         self._clock = clock
         self._close_stream = close_stream
         self._telemetry_age_wall_s = telemetry_age_wall_s
@@ -44,7 +43,7 @@ class Watchdog:
         self._period_wall_s = period_wall_s
         self._min_timeout_wall_s = min_timeout_wall_s
         self._on_trip = on_trip
-        self._wall_now_s = wall_now_s
+        self._wall_now_s = (wall if wall is not None else WallClock()).now_s
         self._lock = threading.Lock()
         self._watching = False
         self._last_feed_wall_s = 0.0

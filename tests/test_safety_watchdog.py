@@ -22,7 +22,7 @@ def test_check_is_a_function_of_time():
     rx = [0.0]
     wd = Watchdog(WallClock(lambda: now[0]), lambda reason: None, lambda: now[0] - rx[0],
                   setpoint_timeout_s=0.5, telemetry_timeout_s=1.0,
-                  wall_now_s=lambda: now[0])
+                  wall=WallClock(lambda: now[0]))
     assert wd.check(0.0) is None                      # not watching yet
     wd.watch()
     now[0] = 0.4

@@ -184,6 +184,8 @@ def parameter_specs(vehicle: VehicleParams, instance: int, scenario_names: list[
                   "5 hold, 6 terminate, 7 disarm", 0, 7),
         ParamSpec("COM_RC_IN_MODE", INT32, 3,
                   "Manual control input source (no RC exists in this plant)", 0, 4),
+        ParamSpec("SYS_FAILURE_EN", INT32, 0,
+                  "Failure injection: 1 accepts MAV_CMD_INJECT_FAILURE, 0 denies it", 0, 1),
         ParamSpec("COM_DISARM_LAND", REAL32, 2.0,
                   "Auto-disarm this long after landing, s (<= 0: never)", -1.0, 20.0),
         ParamSpec("COM_DISARM_PRFLT", REAL32, 10.0,

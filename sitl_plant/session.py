@@ -81,6 +81,22 @@ OFFBOARD_LOSS_ACTIONS = {
 ACTION_TERMINATE = 6
 ACTION_DISARM = 7
 
+#: MAV_CMD_INJECT_FAILURE units the plant honours -> (SYS_STATUS sensor bit, PX4's pre-arm text).
+#: A failed sensor stays present and enabled but loses its health bit; physics flies on truth.
+SENSOR_FAILURES = {
+    mavlink.FAILURE_UNIT_SENSOR_GYRO: (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO, "Gyro Sensor 0 missing"),
+    mavlink.FAILURE_UNIT_SENSOR_ACCEL: (mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+                                        "Accel Sensor 0 missing"),
+    mavlink.FAILURE_UNIT_SENSOR_MAG: (mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG, "Compass Sensor 0 missing"),
+    mavlink.FAILURE_UNIT_SENSOR_BARO: (mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+                                       "Barometer 0 missing"),
+    mavlink.FAILURE_UNIT_SENSOR_GPS: (mavlink.MAV_SYS_STATUS_SENSOR_GPS,
+                                      "No valid global position estimate"),
+}
+FAILURE_UNIT_NAMES = {mavlink.FAILURE_UNIT_SENSOR_GYRO: "gyro", mavlink.FAILURE_UNIT_SENSOR_ACCEL: "accel",
+                      mavlink.FAILURE_UNIT_SENSOR_MAG: "mag", mavlink.FAILURE_UNIT_SENSOR_BARO: "baro",
+                      mavlink.FAILURE_UNIT_SENSOR_GPS: "gps"}
+
 SUPERVISION_PERIOD_S = 0.02   # commander-style checks (take-off done, landed, disarm) at 50 Hz
 TAKEOFF_DONE_MARGIN_M = 0.2   # take-off is complete within this of the target height
 LANDED_THRUST_FRACTION = 0.3  # auto-disarm on landing needs thrust below this x hover
@@ -222,6 +238,9 @@ class PlantSession:
         self._signal_start_s: float | None = None
         self.sp_rx_t_s = math.nan
         self._last_setpoint_warning_s = -math.inf
+
+        # Injected failures: FAILURE_UNIT_* currently off (MAV_CMD_INJECT_FAILURE).
+        self.failed_units: set[int] = set()
 
         # Battery.
         self._battery_consumed_mah = 0.0
@@ -395,7 +414,17 @@ class PlantSession:
             prearm_ok=self.armed or self._prearm_failure(self._now) is None,
             gravity_mps2=self.vehicle.gravity_mps2,
             unix_time_at_boot_s=self.config.unix_time_at_boot_s,
+            unhealthy_sensors=self._unhealthy_sensor_bits(),
+            gps_fix_type=(mavlink.GPS_FIX_TYPE_NO_GPS
+                          if mavlink.FAILURE_UNIT_SENSOR_GPS in self.failed_units
+                          else mavlink.GPS_FIX_TYPE_3D_FIX),
         )
+
+    def _unhealthy_sensor_bits(self) -> int:
+        bits = 0
+        for unit in self.failed_units:
+            bits |= SENSOR_FAILURES[unit][0]
+        return bits
 
     # ------------------------------------------------------------------ time
 
@@ -529,6 +558,8 @@ class PlantSession:
         """Why arming would be refused now (result, text), or None if it would pass."""
         if self.mode is FlightMode.OFFBOARD and not self.offboard_signal_ok(now):
             return ACK_TEMPORARILY_REJECTED, "Arming denied: no offboard setpoint stream"
+        if self.failed_units:
+            return ACK_DENIED, f"Preflight Fail: {SENSOR_FAILURES[min(self.failed_units)][1]}"
         if not self.plant.landed:
             return ACK_DENIED, "Arming denied: vehicle not landed"
         return None
@@ -695,6 +726,8 @@ class PlantSession:
             result, text = self._request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, link, now), None
         elif command == mavlink.MAV_CMD_GET_HOME_POSITION:
             result, text = self._request_message(streams.HOME_POSITION, link, now), None
+        elif command == mavlink.MAV_CMD_INJECT_FAILURE:
+            result, text = self._inject_failure(p)
         elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             ok = link.schedule.set_interval(_round(p[0]), p[1], now)
             result, text = (ACK_ACCEPTED if ok else ACK_FAILED), None
@@ -787,6 +820,23 @@ class PlantSession:
         self.failsafe = True
         self._disarm(now, "Flight termination active", keep_failsafe=True)
         return ACK_ACCEPTED, None
+
+    def _inject_failure(self, p: tuple) -> tuple[int, str | None]:
+        """MAV_CMD_INJECT_FAILURE (param1 FAILURE_UNIT, param2 FAILURE_TYPE, param3 instance,
+        0 = all): denied unless SYS_FAILURE_EN = 1, as PX4. Sensor units OFF or OK (restore);
+        other units and failure types are UNSUPPORTED. The plant has one of each sensor."""
+        if int(self.params.get("SYS_FAILURE_EN")) != 1:
+            return ACK_DENIED, "Failure injection disabled (SYS_FAILURE_EN = 0)"
+        unit, failure_type, instance = _round(p[0]), _round(p[1]), _round(p[2])
+        if (unit not in SENSOR_FAILURES or instance not in (0, 1)
+                or failure_type not in (mavlink.FAILURE_TYPE_OK, mavlink.FAILURE_TYPE_OFF)):
+            return ACK_UNSUPPORTED, None
+        name = FAILURE_UNIT_NAMES[unit]
+        if failure_type == mavlink.FAILURE_TYPE_OFF:
+            self.failed_units.add(unit)
+            return ACK_ACCEPTED, f"Failure injected: {name} off"
+        self.failed_units.discard(unit)
+        return ACK_ACCEPTED, f"Failure cleared: {name} ok"
 
     def _request_message(self, msg_id: int, link: _Link, now: float) -> int:
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:

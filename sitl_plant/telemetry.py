@@ -96,6 +96,10 @@ class Snapshot:
     gravity_mps2: float
     unix_time_at_boot_s: float
     """Wall-clock epoch of sim time 0 for SYSTEM_TIME (0 = unknown)."""
+    unhealthy_sensors: int = 0
+    """SYS_STATUS sensor bits reported present and enabled but not healthy (injected failures)."""
+    gps_fix_type: int = mavlink.GPS_FIX_TYPE_3D_FIX
+    """GPS_RAW_INT fix_type (GPS_FIX_TYPE_NO_GPS while the GPS is failed)."""
 
     @property
     def time_boot_ms(self) -> int:
@@ -190,7 +194,9 @@ def home_position(s: Snapshot):
 
 
 def sys_status(s: Snapshot):
-    health = SENSORS_PRESENT if s.prearm_ok else SENSORS_PRESENT & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    health = SENSORS_PRESENT & ~s.unhealthy_sensors
+    if not s.prearm_ok:
+        health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
     return mavlink.MAVLink_sys_status_message(
         SENSORS_PRESENT, SENSORS_PRESENT, health, 250,
         int(round(s.battery_voltage_v * 1000.0)), int(round(s.battery_current_a * 100.0)),
@@ -218,8 +224,12 @@ def gps_raw_int(s: Snapshot):
     ground_speed = math.hypot(vn, ve)
     cog = math.degrees(math.atan2(ve, vn)) % 360.0 if ground_speed > 0.1 else 0.0
     alt_mm = int(round(s.alt_amsl_m * 1000.0))
+    if s.gps_fix_type < mavlink.GPS_FIX_TYPE_2D_FIX:  # no receiver data: PX4 zeroes the fields
+        return mavlink.MAVLink_gps_raw_int_message(
+            s.time_usec, s.gps_fix_type, 0, 0, 0, UINT16_MAX, UINT16_MAX, UINT16_MAX, UINT16_MAX,
+            0, 0, 0, 0, 0, 0, 0)
     return mavlink.MAVLink_gps_raw_int_message(
-        s.time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
+        s.time_usec, s.gps_fix_type, int(round(lat * 1e7)), int(round(lon * 1e7)),
         alt_mm, 70, 100, int(round(ground_speed * 100.0)), int(round(cog * 100.0)) % 36000, 16,
         alt_mm, 500, 800, 100, 0, 0)
 
@@ -284,8 +294,11 @@ def timesync(s: Snapshot):
 
 
 def estimator_status(s: Snapshot):
+    flags = ESTIMATOR_FLAGS_OK
+    if s.gps_fix_type < mavlink.GPS_FIX_TYPE_3D_FIX:  # no absolute horizontal position without GPS
+        flags &= ~(mavlink.ESTIMATOR_POS_HORIZ_ABS | mavlink.ESTIMATOR_PRED_POS_HORIZ_ABS)
     return mavlink.MAVLink_estimator_status_message(
-        s.time_usec, ESTIMATOR_FLAGS_OK, 0.05, 0.05, 0.05, 0.05, 0.0, 0.0, 0.5, 0.8)
+        s.time_usec, flags, 0.05, 0.05, 0.05, 0.05, 0.0, 0.0, 0.5, 0.8)
 
 
 BUILDERS: dict[int, Callable[[Snapshot], object]] = {

@@ -202,7 +202,7 @@ def _parse_plan(text: str, source: str) -> Mission:
             and all(isinstance(v, (int, float)) for v in home)):
         raise MissionError(f"mission {source}: mission.plannedHomePosition: expected "
                            "[lat_deg, lon_deg, alt_m]")
-    home_lat, home_lon, home_alt = (float(v) for v in home)
+    home_lat_lon_alt = (float(home[0]), float(home[1]), float(home[2]))
     speed = mission.get("hoverSpeed", 0.0)
     speed = float(speed) if isinstance(speed, (int, float)) else 0.0
     items = mission.get("items")
@@ -215,41 +215,51 @@ def _parse_plan(text: str, source: str) -> Mission:
         if not isinstance(item, dict) or item.get("type") != "SimpleItem":
             kind = item.get("type") if isinstance(item, dict) else type(item).__name__
             raise MissionError(f"{where}: only simple items are supported, got {kind!r}")
-        command, frame, params = item.get("command"), item.get("frame"), item.get("params")
-        if command == _MAV_CMD_NAV_LAND:
+        if item.get("command") == _MAV_CMD_NAV_LAND:
             break   # the companion lands by itself after the last waypoint
-        if command not in (_MAV_CMD_NAV_WAYPOINT, _MAV_CMD_NAV_TAKEOFF):
-            raise MissionError(f"{where}: command {command} is not supported (only "
-                               "MAV_CMD_NAV_WAYPOINT 16, NAV_TAKEOFF 22 and NAV_LAND 21)")
-        if not isinstance(params, list) or len(params) != 7:
-            raise MissionError(f"{where}.params: expected 7 values")
-        hold_s, _, _, yaw, lat, lon, alt = params
-        if alt is None or not isinstance(alt, (int, float)):
-            raise MissionError(f"{where}.params[6]: altitude missing")
-        if frame in (_MAV_FRAME_GLOBAL_RELATIVE_ALT, _MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-            down = -float(alt)
-        elif frame in (_MAV_FRAME_GLOBAL, _MAV_FRAME_GLOBAL_INT):
-            down = -(float(alt) - home_alt)
-        else:
-            raise MissionError(f"{where}.frame: {frame} is not supported (use relative "
-                               "altitude 3 or AMSL 0)")
-        if command == _MAV_CMD_NAV_TAKEOFF and not (isinstance(lat, (int, float))
-                                                    and isinstance(lon, (int, float))
-                                                    and (lat != 0 or lon != 0)):
-            lat, lon = home_lat, home_lon
-        if not (isinstance(lat, (int, float)) and isinstance(lon, (int, float))):
-            raise MissionError(f"{where}.params[4:6]: latitude/longitude missing")
-        north, east = ned_from_global(float(lat), float(lon), home_lat, home_lon)
-        if isinstance(yaw, (int, float)) and math.isfinite(yaw):
-            yaw_deg = float(yaw)     # a null (NaN) yaw keeps the previous heading
-        waypoints.append(Waypoint(
-            pos_ned_m=(north, east, down), yaw_deg=yaw_deg,
-            hold_s=float(hold_s) if isinstance(hold_s, (int, float)) else 0.0,
-            speed_mps=speed if waypoints else 0.0))
+        waypoint = _plan_waypoint(item, where, home_lat_lon_alt, yaw_deg,
+                                  speed if waypoints else 0.0)
+        yaw_deg = waypoint.yaw_deg
+        waypoints.append(waypoint)
     if not waypoints:
         raise MissionError(f"mission {source}: no waypoint items")
     name = Path(source).stem
     return _validated(Mission(name=name, waypoints=tuple(waypoints), source=source))
+
+
+def _plan_waypoint(item: dict, where: str, home: tuple[float, float, float],
+                   yaw_deg: float, speed_mps: float) -> Waypoint:
+    """A NAV_WAYPOINT or NAV_TAKEOFF item as a waypoint, NED m from `home` (lat_deg, lon_deg,
+    alt_m AMSL); a null yaw keeps `yaw_deg`, the previous heading."""
+    home_lat, home_lon, home_alt = home
+    command, frame, params = item.get("command"), item.get("frame"), item.get("params")
+    if command not in (_MAV_CMD_NAV_WAYPOINT, _MAV_CMD_NAV_TAKEOFF):
+        raise MissionError(f"{where}: command {command} is not supported (only "
+                           "MAV_CMD_NAV_WAYPOINT 16, NAV_TAKEOFF 22 and NAV_LAND 21)")
+    if not isinstance(params, list) or len(params) != 7:
+        raise MissionError(f"{where}.params: expected 7 values")
+    hold_s, _, _, yaw, lat, lon, alt = params
+    if alt is None or not isinstance(alt, (int, float)):
+        raise MissionError(f"{where}.params[6]: altitude missing")
+    if frame in (_MAV_FRAME_GLOBAL_RELATIVE_ALT, _MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+        down = -float(alt)
+    elif frame in (_MAV_FRAME_GLOBAL, _MAV_FRAME_GLOBAL_INT):
+        down = -(float(alt) - home_alt)
+    else:
+        raise MissionError(f"{where}.frame: {frame} is not supported (use relative "
+                           "altitude 3 or AMSL 0)")
+    if command == _MAV_CMD_NAV_TAKEOFF and not (isinstance(lat, (int, float))
+                                                and isinstance(lon, (int, float))
+                                                and (lat != 0 or lon != 0)):
+        lat, lon = home_lat, home_lon
+    if not (isinstance(lat, (int, float)) and isinstance(lon, (int, float))):
+        raise MissionError(f"{where}.params[4:6]: latitude/longitude missing")
+    north, east = ned_from_global(float(lat), float(lon), home_lat, home_lon)
+    if isinstance(yaw, (int, float)) and math.isfinite(yaw):
+        yaw_deg = float(yaw)
+    return Waypoint(pos_ned_m=(north, east, down), yaw_deg=yaw_deg,
+                    hold_s=float(hold_s) if isinstance(hold_s, (int, float)) else 0.0,
+                    speed_mps=speed_mps)
 
 
 # --- reference trajectory -------------------------------------------------------------------

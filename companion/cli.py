@@ -89,9 +89,10 @@ def build_options(args: argparse.Namespace, connect_url: str | None, log_path: P
                          config=config, comments=comments)
 
 
-def default_log_path(stem: str = "flight") -> Path:
+def default_log_path() -> Path:
+    """logs/flight-YYYYmmdd-HHMMSS.csv (local time), relative to the working directory."""
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("logs") / f"{stem}-{stamp}.csv"
+    return Path("logs") / f"flight-{stamp}.csv"
 
 
 async def run_flight(options, ui_name: str, title: str):

@@ -375,12 +375,22 @@ class VehicleLink:
         return self.landed_state == LandedState.ON_GROUND
 
     def health_problems(self) -> list[str]:
-        """Names of failed health checks (all of them before the first health message)."""
+        """Failed health checks, each as "what (MAVSDK flag)"; one entry before the first report.
+
+        Checked: the IMU (the attitude estimate depends on it), the local position (the MPC's
+        feedback) and PX4's own pre-arm verdict. Not the global position: PX4 does not need it
+        for attitude offboard. MAVSDK 4.1 derives these from SYS_STATUS: gyro and accel from
+        their health bits, local *and* global position both from the GPS bit, armable from the
+        pre-arm bit (measured on the bundled plant with injected failures; docs/companion.md).
+        """
         if self.health is None:
             return ["no health report received"]
-        checks = ("is_gyrometer_calibration_ok", "is_accelerometer_calibration_ok",
-                  "is_local_position_ok", "is_armable")
-        return [name for name in checks if not getattr(self.health, name)]
+        checks = (("gyro", "is_gyrometer_calibration_ok"),
+                  ("accelerometer", "is_accelerometer_calibration_ok"),
+                  ("local position", "is_local_position_ok"),
+                  ("PX4 pre-arm checks", "is_armable"))
+        return [f"{what} ({flag} false)" for what, flag in checks
+                if not getattr(self.health, flag)]
 
     async def wait_for_telemetry(self, timeout_s: float) -> None:
         """Until position, attitude, armed, mode and landed state have all arrived."""

@@ -1,6 +1,7 @@
 """The paper's CFTOC (Eq. 2) as a sparse QP solved by OSQP, built once and updated each step.
 
-Decision vector ``z = [x_0 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N, s_T]``:
+Decision vector ``z = [x_0 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N, s_T]`` (the slacks in scaled units,
+see ``SLACK_COST``):
 
     min  sum_{k<N} (x_k - xs_k)' Q (x_k - xs_k) + (u_k - us_k)' R (u_k - us_k)
          + (x_N - xs_N)' P_inf (x_N - xs_N) + rho_x sum_k s_k + rho_T s_T        (halved for OSQP)
@@ -31,7 +32,14 @@ from companion.model import INPUT_SIZE as NU, STATE_SIZE as NX, latency_predicto
 from companion.observer import DisturbanceObserver, TargetCalculator
 from companion.tuning import Tuning, TuningError, field_path
 
-_SLACK_QUADRATIC = 1.0  # small quadratic weight on the slacks, for OSQP's conditioning
+_SLACK_QUADRATIC = 1.0  # small quadratic weight on the slacks (per physical unit squared)
+SLACK_COST = 1000.0
+"""Linear cost of one unit of a slack *variable*: the slacks are scaled so that the exact
+penalties (1e4 per m or m/s by default) appear to OSQP as this. The problem is the same, but
+OSQP's termination tests scale with ||q|| and ||A'y||, which a 1e4 entry in q (and the 1e4
+multipliers of the slack signs) dominated: that made the dual test loose (the answer off by a
+control step in the rise), the duality-gap test slow (hundreds of iterations at hover) and
+ADMM's cost scaling shrink the real costs 1e4-fold (docs/bench-control.md)."""
 _INF = np.inf
 _S = osqp.SolverStatus
 _OSQP_FIXED_SETTINGS = dict(adaptive_rho=True, adaptive_rho_interval=25)
@@ -87,7 +95,10 @@ class MpcController:
         # cost
         q, r, p = t.q, t.r, self.lqr.p
         blocks = [q] * n + [p] + [r] * n
-        self._p_mat = sp.block_diag(blocks + [sp.eye(n + 1) * _SLACK_QUADRATIC], format="csc")
+        # slack variables in units where their exact penalty is SLACK_COST: slack = unit * variable
+        unit = np.r_[np.full(n, SLACK_COST / t.state_slack_penalty), SLACK_COST / t.terminal_slack_penalty]
+        self._slack_unit = unit
+        self._p_mat = sp.block_diag(blocks + [sp.diags(unit ** 2 * _SLACK_QUADRATIC)], format="csc")
         # constraints
         rows, lo, hi = [], [], []
 
@@ -125,7 +136,7 @@ class MpcController:
             add(diff, np.tile(-du, n - 1), np.tile(du, n - 1))
         # soft state bounds, one slack per stage: x_k + s_k >= -x_max, x_k - s_k <= x_max
         xs = sel(NX, NX * n)
-        slack_cols = sp.csr_matrix((np.ones(NX * n), (np.arange(NX * n), self._is + np.repeat(np.arange(n), NX))),
+        slack_cols = sp.csr_matrix((np.full(NX * n, unit[0]), (np.arange(NX * n), self._is + np.repeat(np.arange(n), NX))),
                                    shape=(NX * n, nz))
         add(xs + slack_cols, np.tile(-t.x_max, n), _INF)
         add(xs - slack_cols, -_INF, np.tile(t.x_max, n))
@@ -136,7 +147,7 @@ class MpcController:
         if self.terminal_set is not None:
             hm = self.terminal_set.h_mat
             xn = sel(NX * n, NX)
-            s_t = sel(self._it, 1)
+            s_t = sel(self._it, 1) * unit[n]
             add(sp.csr_matrix(hm) @ xn - sp.csr_matrix(np.ones((hm.shape[0], 1))) @ s_t, -_INF, 0.0)
             # terminal rate: -K x_N - u_{N-1}, softened by s_T like the set itself
             kx = -sp.csr_matrix(self.lqr.k) @ xn - sel(self._iu + NU * (n - 1), NU)
@@ -147,8 +158,7 @@ class MpcController:
         self._l = np.concatenate(lo)
         self._u = np.concatenate(hi)
         self._q = np.zeros(nz)
-        self._q[self._is:self._it] = t.state_slack_penalty
-        self._q[self._it] = t.terminal_slack_penalty
+        self._q[self._is:self._it + 1] = SLACK_COST  # = penalty * unit
         if self.terminal_set is None or t.terminal_set == "hard":
             self._u[self._row_slack + n] = 0.0
         # a hard terminal set may need two solves (hard, then relaxed): each gets half the budget

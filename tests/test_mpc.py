@@ -138,3 +138,39 @@ def test_every_output_is_finite_and_inside_the_input_bounds(controllers, name, p
         anchor = limit_thrust_for_tilt(np.clip(u, t.u_min, t.u_max), t)
         assert np.all(np.abs(out.u - anchor) <= t.u_rate_max_per_s * t.control_dt_s + 1e-9)
         u = out.u
+
+
+@pytest.mark.parametrize("name", ["mpc", "mpc-offset-free"])
+def test_velocity_bound_is_met_when_feasible_with_the_scaled_slacks(name):
+    """The exact penalty, seen by OSQP through scaled slack variables, still enforces the soft
+    |v| <= 2 m/s bound on a long flight that saturates it (to OSQP's tolerance)."""
+    t = dataclasses.replace(Tuning(), latency_s=0.0, time_budget_s=1.0)
+    mpc = make_controller(name, t)
+    plant = linear_model(t.mass_kg, t.control_dt_s, "zoh")
+    x, u, flown, predicted = np.zeros(6), np.zeros(3), 0.0, 0.0
+    for _ in range(int(6.0 / t.control_dt_s)):
+        out = mpc.step(x, np.array([10.0, -10.0, -10.0, 0, 0, 0]), u)
+        assert out.status == "optimal"
+        predicted = max(predicted, np.abs(out.predicted_x[1:, 3:]).max())
+        u = out.u
+        x = plant.a @ x + plant.b @ u
+        flown = max(flown, np.abs(x[3:]).max())
+    assert flown > 1.95  # the bound is reached: the test exercises it
+    assert flown <= t.vel_abs_max_mps + 0.01 and predicted <= t.vel_abs_max_mps + 0.02
+
+
+def test_warm_started_solution_equals_a_cold_start():
+    """After a saturated transient, the warm-started step and a fresh controller agree."""
+    t = dataclasses.replace(Tuning(), osqp_eps_abs=1e-6, osqp_eps_rel=1e-6, osqp_max_iter=100000, time_budget_s=5.0)
+    warm = MpcController(t)
+    plant = linear_model(t.mass_kg, t.control_dt_s, "zoh")
+    goal = np.array([1.0, 1.0, -1.0, 0, 0, 0])
+    x, u = np.zeros(6), np.zeros(3)
+    for _ in range(6):
+        u = warm.step(x, goal, u).u
+        x = plant.a @ x + plant.b @ u
+    ours = warm.step(x, goal, u)
+    cold = MpcController(t).step(x, goal, u)
+    assert ours.status == cold.status == "optimal"
+    np.testing.assert_allclose(ours.u, cold.u, atol=2e-3)
+    np.testing.assert_allclose(ours.predicted_x, cold.predicted_x, atol=5e-3)

@@ -300,7 +300,7 @@ class _Flight:
         self.wall_start_s = time.monotonic()
         if self.interrupt.is_set():
             raise FlightAborted("interrupted: before arming")
-        await self.link.arm()
+        await self.link.arm(force=self.o.force)   # PX4 refuses a plain arm that fails its checks
         self.event("armed")
         assert self.link.gate is not None
         self.link.gate.open()

@@ -17,6 +17,7 @@ MAVSDK 4.x (`mavsdk.asyncio`) facts this module is built around:
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -29,6 +30,8 @@ import numpy as np
 import mavsdk
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+from mavsdk.asyncio.plugins.mavlink_direct import (MavlinkDirectAsync, MavlinkDirectError,
+                                                   MavlinkMessage)
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, OffboardError
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
@@ -422,9 +425,26 @@ class VehicleLink:
         except (ActionError, OffboardError) as e:
             raise LinkError(f"{what} failed: {e.result.name}") from None
 
-    async def arm(self) -> None:
+    async def arm(self, *, force: bool = False) -> None:
+        """Arm; `force` skips PX4's pre-arm checks (ARM_DISARM param1 1, param2 21196)."""
         assert self.action is not None
-        await self._command("arm", self.action.arm)
+        if not force:
+            await self._command("arm", self.action.arm)
+            return
+        # Not Action.arm_force: MAVSDK 4.1 sends it with param1 = 0, a forced *disarm*.
+        sysid = await self.system.get_system_id()
+        fields = {"target_system": sysid, "target_component": 1, "confirmation": 0,
+                  "command": 400, "param1": 1.0, "param2": 21196.0, "param3": 0.0,
+                  "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+        try:
+            ack = await MavlinkDirectAsync(self.system).send_command(MavlinkMessage(
+                message_name="COMMAND_LONG", target_system_id=sysid, target_component_id=1,
+                fields_json=json.dumps(fields)))
+        except MavlinkDirectError as e:
+            raise LinkError(f"forced arm failed: {e.result.name}") from None
+        result = json.loads(ack.fields_json).get("result")
+        if result != 0:   # MAV_RESULT_ACCEPTED
+            raise LinkError(f"forced arm failed: MAV_RESULT {result}")
 
     async def disarm(self) -> None:
         assert self.action is not None

@@ -1,17 +1,20 @@
-"""Ctrl-C (SIGINT) to a `companion fly` process mid-flight: hold, stop streaming, land, disarm,
-close the log — never just vanish."""
+"""Ctrl-C (SIGINT) or SIGTERM to a `companion fly` process mid-flight: hold, stop streaming,
+land, disarm, close the log — never just vanish."""
 
 import asyncio
 import signal
 import sys
 import time
 
+import pytest
+
 from companion.logs import read_flight_log
 from companion.plant_process import PlantProcess
 from conftest import SPEED, modes_after, read_truth
 
 
-def test_sigint_mid_flight_holds_lands_and_closes_the_log(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_mid_flight_holds_lands_and_closes_the_log(tmp_path, sig):
     config = tmp_path / "app.toml"
     config.write_text("[safety]\nabort_action = \"hold\"\nhold_before_land_s = 1.0\n")
     log = tmp_path / "flight.csv"
@@ -31,7 +34,7 @@ def test_sigint_mid_flight_holds_lands_and_closes_the_log(tmp_path):
                 else:
                     raise AssertionError("companion never reached the mission phase")
                 await asyncio.sleep(0.5)
-                proc.send_signal(signal.SIGINT)
+                proc.send_signal(sig)
                 out, err = await asyncio.wait_for(proc.communicate(), 60.0)
             finally:
                 if proc.returncode is None:

@@ -34,12 +34,13 @@ from companion.tuning import Tuning, TuningError, field_path
 
 _SLACK_QUADRATIC = 1.0  # small quadratic weight on the slacks (per physical unit squared)
 SLACK_COST = 1000.0
-"""Linear cost of one unit of a slack *variable*: the slacks are scaled so that the exact
-penalties (1e4 per m or m/s by default) appear to OSQP as this. The problem is the same, but
-OSQP's termination tests scale with ||q|| and ||A'y||, which a 1e4 entry in q (and the 1e4
-multipliers of the slack signs) dominated: that made the dual test loose (the answer off by a
-control step in the rise), the duality-gap test slow (hundreds of iterations at hover) and
-ADMM's cost scaling shrink the real costs 1e4-fold (docs/bench-control.md)."""
+"""Linear cost of one unit of a slack *variable*. The slacks are scaled (slack = unit * variable,
+unit = SLACK_COST / penalty) so that the exact penalties (1e4 per m or m/s by default) appear to
+OSQP as 1e3: the same problem, but OSQP's cost scaling, its termination tests (relative to
+||q|| and ||A'y||) and its duality-gap test no longer see 1e4 entries and 1e4 multipliers of the
+slack signs, which set the cost scale and held even quiet hover steps for hundreds of
+iterations. Lower (1e2) converged a little faster still but stopped OSQP from proving an
+unreachable hard terminal set infeasible (docs/bench-control.md)."""
 _INF = np.inf
 _S = osqp.SolverStatus
 _OSQP_FIXED_SETTINGS = dict(adaptive_rho=True, adaptive_rho_interval=25)
@@ -97,7 +98,6 @@ class MpcController:
         blocks = [q] * n + [p] + [r] * n
         # slack variables in units where their exact penalty is SLACK_COST: slack = unit * variable
         unit = np.r_[np.full(n, SLACK_COST / t.state_slack_penalty), SLACK_COST / t.terminal_slack_penalty]
-        self._slack_unit = unit
         self._p_mat = sp.block_diag(blocks + [sp.diags(unit ** 2 * _SLACK_QUADRATIC)], format="csc")
         # constraints
         rows, lo, hi = [], [], []

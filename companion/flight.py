@@ -177,6 +177,8 @@ class _Flight:
         self.log: FlightLog | None = None
         self.t0_s = 0.0
         self.hover_thrust = math.nan
+        self.force_arm = False
+        """Arm past PX4's pre-arm checks: only when they failed and the user said --force."""
         self.origin = np.zeros(3)
         self.mission_ref: MissionReference | None = None
         self.u_prev = np.zeros(3)
@@ -248,6 +250,7 @@ class _Flight:
                 raise FlightAborted(f"refused: vehicle not healthy ({', '.join(problems)}); "
                                     "use --force to arm anyway")
             self.event(f"health checks failed ({', '.join(problems)}), arming anyway (--force)")
+            self.force_arm = True
         if link.armed:
             raise FlightAborted("refused: vehicle already armed (land and disarm it first)")
         if not link.on_ground:
@@ -300,7 +303,7 @@ class _Flight:
         self.wall_start_s = time.monotonic()
         if self.interrupt.is_set():
             raise FlightAborted("interrupted: before arming")
-        await self.link.arm(force=self.o.force)   # PX4 refuses a plain arm that fails its checks
+        await self.link.arm(force=self.force_arm)   # PX4 refuses a plain arm that fails its checks
         self.event("armed")
         assert self.link.gate is not None
         self.link.gate.open()

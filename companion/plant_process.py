@@ -11,6 +11,7 @@ imports nothing from `sitl_plant`: they meet only on the wire.
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import os
 import re
 import signal
@@ -25,6 +26,15 @@ _READY = re.compile(r"sitl-plant ready .*offboard=(\S+):(\d+)->(\S+):(\d+) "
 
 class PlantError(RuntimeError):
     """The plant did not start (the message carries the tail of its stderr)."""
+
+
+def _end_with_parent() -> None:
+    """In the child, before exec (Linux): SIGTERM it when its parent dies, so a crashed or
+    killed companion never leaves a simulated vehicle behind. Elsewhere a no-op."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -92,7 +102,8 @@ class PlantProcess:
         self._stderr_file = tempfile.TemporaryFile()
         self._proc = await asyncio.create_subprocess_exec(
             *self.command(), stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
-            stderr=self._stderr_file, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            stderr=self._stderr_file, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            preexec_fn=_end_with_parent if sys.platform == "linux" else None)
         try:
             line = await asyncio.wait_for(self._read_ready(), self.start_timeout_s)
         except (asyncio.TimeoutError, PlantError) as e:

@@ -22,8 +22,11 @@ _AUG = STATE_SIZE + 3
 class DisturbanceObserver:
     """Steady-state Kalman filter on the disturbance-augmented model, at ``control_dt_s``.
 
-    Call :meth:`update` once per control period with the measured state and the input that was
-    applied during the period that just ended.
+    Call :meth:`update` once per control period with the measured state and the input sent at
+    the start of the period that just ended. With ``tuning.latency_s`` = L > 0 that input acts
+    only after L: the first L of the period still carried the input sent before it, and the
+    prediction says so (exact discretisation with an input delay, L capped at the period), so
+    the filter does not mistake the latency for a disturbance.
     """
 
     def __init__(self, tuning: Tuning) -> None:
@@ -32,7 +35,14 @@ class DisturbanceObserver:
         self.model: LinearModel = linear_model(tuning.mass_kg, dt, "zoh")
         m = self.model
         self._a = np.block([[m.a, m.bd], [np.zeros((3, STATE_SIZE)), np.eye(3)]])
-        self._b = np.vstack([m.b, np.zeros((3, INPUT_SIZE))])
+        delay = min(tuning.latency_s, dt)
+        early = linear_model(tuning.mass_kg, delay, "zoh") if delay > 0.0 else None
+        late = linear_model(tuning.mass_kg, dt - delay, "zoh") if delay < dt else None
+        b_old = late.a @ early.b if early is not None and late is not None else (
+            m.b if late is None else np.zeros_like(m.b))
+        b_new = late.b if late is not None else np.zeros_like(m.b)
+        pad = np.zeros((3, INPUT_SIZE))
+        self._b_old, self._b_new = np.vstack([b_old, pad]), np.vstack([b_new, pad])
         self._c = np.hstack([np.eye(STATE_SIZE), np.zeros((STATE_SIZE, 3))])
         # White acceleration noise on each axis (pos, vel) plus a random-walk disturbance.
         sa2 = tuning.observer_accel_noise_mps2**2
@@ -45,18 +55,23 @@ class DisturbanceObserver:
         p = solve_discrete_are(self._a.T, self._c.T, q, r)  # a-priori error covariance
         self.gain = p @ self._c.T @ np.linalg.inv(self._c @ p @ self._c.T + r)  # (9, 6)
         self._estimate: np.ndarray | None = None
+        self._u_before: np.ndarray | None = None
 
     def reset(self) -> None:
         """Forget the estimate; the next update starts from the measurement and zero disturbance."""
         self._estimate = None
+        self._u_before = None
 
     def update(self, x_measured: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
         """Predict with ``u_applied`` and correct with ``x_measured``; returns the estimate (9,)."""
         y = np.asarray(x_measured, float)
+        u_new = np.asarray(u_applied, float)
+        u_old = u_new if self._u_before is None else self._u_before
+        self._u_before = u_new
         if self._estimate is None:
             self._estimate = np.concatenate([y, np.zeros(3)])
             return self._estimate.copy()
-        prior = self._a @ self._estimate + self._b @ np.asarray(u_applied, float)
+        prior = self._a @ self._estimate + self._b_old @ u_old + self._b_new @ u_new
         self._estimate = prior + self.gain @ (y - self._c @ prior)
         return self._estimate.copy()
 

@@ -76,3 +76,27 @@ def test_without_compensation_the_default_costs_limit_cycle_and_with_it_they_set
     assert tilts_raw[tail:].std(axis=0).max() > 5.0  # a sustained roll/pitch oscillation
     assert tilts[tail:].std(axis=0).max() < 0.5
     assert np.abs(x[:3] - GOAL[:3]).max() < 0.01
+
+
+def test_the_observer_does_not_mistake_the_latency_for_a_disturbance():
+    """A plant whose input acts ``latency_s`` late, in calm air, flown through a step: the
+    latency-aware filter keeps its disturbance estimate near zero; one that ignores the delay
+    reads the late response as wind."""
+    from companion.observer import DisturbanceObserver
+
+    def peak_spurious_estimate(latency_model_s: float) -> float:
+        t = dataclasses.replace(Tuning(), latency_s=latency_model_s)
+        obs = DisturbanceObserver(t)
+        lat, dt = 0.03, t.control_dt_s   # the plant's true latency, within one period
+        early, late = linear_model(t.mass_kg, lat, "zoh"), linear_model(t.mass_kg, dt - lat, "zoh")
+        x, u_old, peak = np.zeros(6), np.zeros(3), 0.0
+        for k in range(60):
+            u = np.array([0.3, -0.3, 2.0]) if 5 <= k < 15 else np.zeros(3)   # a manoeuvre
+            x = late.a @ (early.a @ x + early.b @ u_old) + late.b @ u
+            u_old = u
+            obs.update(x, u)
+            peak = max(peak, np.abs(obs.disturbance_mps2).max())
+        return peak
+
+    assert peak_spurious_estimate(0.03) < 1e-6
+    assert peak_spurious_estimate(0.0) > 0.05   # m/s^2: the unaware filter sees wind

@@ -5,8 +5,8 @@ controller...), then one header row, then one row per sample. Columns are read b
 numpy arrays — text columns (``mode``, ``phase``, ``status``) as ``str`` arrays, the others as
 ``float`` (booleans written as 0/1 or true/false become 1.0/0.0; an empty field is NaN).
 
-- Ground truth (contract C2, written by ``sitl-plant --log``): :data:`GROUND_TRUTH_COLUMNS`.
-- Companion flight log (contract C4, written by ``companion fly``): :data:`FLIGHT_LOG_COLUMNS`;
+- Ground truth (written by ``sitl-plant --log``; format in docs/plant-server.md#ground-truth-log): :data:`GROUND_TRUTH_COLUMNS`.
+- Companion flight log (written by ``companion fly``; format in docs/companion.md#the-flight-log): :data:`FLIGHT_LOG_COLUMNS`;
   more columns may follow at the end and are read too.
 
 A malformed file raises :class:`LogFormatError` naming the file, the line and what is wrong. A
@@ -48,7 +48,7 @@ GROUND_TRUTH_COLUMNS: tuple[str, ...] = (
     "rotor1_n", "rotor2_n", "rotor3_n", "rotor4_n",
     "sp_rx_t_s", "sp_rx_count", "sp_rejected_count",
 )
-"""Columns of the plant's ground-truth log (contract C2), in file order."""
+"""Columns of the plant's ground-truth log, in file order."""
 
 FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
     "t_s", "vehicle_time_s", "phase", "mode",
@@ -60,7 +60,7 @@ FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
     "dist_n_mps2", "dist_e_mps2", "dist_d_mps2",
     "state_age_ms", "missed_deadline", "waypoint_index",
 )
-"""Columns of the companion's flight log (contract C4); more may follow."""
+"""Columns of the companion's flight log; more may follow."""
 
 TEXT_COLUMNS: frozenset[str] = frozenset({"mode", "phase", "status"})
 """Columns kept as text."""
@@ -209,7 +209,7 @@ def read_log(path: str | Path, *, required: Sequence[str] = (), kind: str = "log
 
 
 def read_ground_truth(path: str | Path) -> LogTable:
-    """Read a plant ground-truth log (C2); raises :class:`LogFormatError` if it is not one."""
+    """Read a plant ground-truth log; raises :class:`LogFormatError` if it is not one."""
     table = read_log(path, required=GROUND_TRUTH_COLUMNS, kind="ground-truth log")
     t = table["t_s"]
     if t.size and np.any(np.diff(t) < 0):
@@ -219,7 +219,7 @@ def read_ground_truth(path: str | Path) -> LogTable:
 
 
 def read_flight_log(path: str | Path) -> LogTable:
-    """Read a companion flight log (C4); raises :class:`LogFormatError` if it is not one."""
+    """Read a companion flight log; raises :class:`LogFormatError` if it is not one."""
     return read_log(path, required=FLIGHT_LOG_COLUMNS, kind="flight log")
 
 
@@ -267,7 +267,7 @@ def _stack(table: LogTable, names: Sequence[str]) -> np.ndarray:
 
 
 def flight_trace(flight: LogTable, truth: LogTable | None = None) -> FlightTrace:
-    """Align a flight log (C4) with the plant's ground truth (C2), or use the flight log alone."""
+    """Align a companion flight log with the plant's ground truth, or use the flight log alone."""
     ref_f = _stack(flight, ("ref_n_m", "ref_e_m", "ref_d_m"))
     phase_f = flight["phase"]
     wp_f = flight["waypoint_index"]

@@ -1,4 +1,4 @@
-"""The evaluation report from recorded flights (synthetic logs in the C2/C4 formats): no flying."""
+"""The evaluation report from recorded flights (synthetic ground-truth and flight logs): no flying."""
 
 import json
 import math

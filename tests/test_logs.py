@@ -1,4 +1,4 @@
-"""companion.logs: the C2/C4 readers, their errors, and aligning a flight with ground truth."""
+"""companion.logs: the ground-truth and flight-log readers, their errors, and aligning a flight with ground truth."""
 
 import math
 

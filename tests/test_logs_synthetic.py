@@ -1,4 +1,4 @@
-"""Synthetic flights written in the C2 (ground truth) and C4 (flight log) formats, for tests.
+"""Synthetic flights written in the plant ground-truth and companion flight-log formats, for tests.
 
 No tests here: imported by test_logs.py and test_plot.py. The flight is a first-order response
 (time constant ``tau_s``) to the paper's step: hover at (0, 0, -2) m, then (1, 1, -3) m NED.

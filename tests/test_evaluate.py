@@ -23,8 +23,11 @@ CONTROLLERS = "mpc,mpc-offset-free"
 @pytest.fixture(scope="module")
 def evaluation(tmp_path_factory):
     out = tmp_path_factory.mktemp("evaluation")
+    # One flight at a time: two flights (each a plant at speed 2 and a companion) on two cores
+    # starve each other now and then, and a starved offset-free flight at the paper's 10 Hz can
+    # end centimetres off; flown alone, 12 of 12 ended within 2 mm and repeats within 0.4 mm.
     code = evaluate.main(["--case", CASES, "--controller", CONTROLLERS, "--checks", "repeat",
-                          "--jobs", "2", "--speed-factor", f"{SPEED_FACTOR:g}",
+                          "--jobs", "1", "--speed-factor", f"{SPEED_FACTOR:g}",
                           "--out", str(out / "docs"), "--logs", str(out / "logs")])
     data = json.loads((out / "docs" / "results.json").read_text())
     return code, out, data

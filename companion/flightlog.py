@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
-FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
+REQUIRED_COLUMNS: tuple[str, ...] = (
     "t_s", "vehicle_time_s", "phase", "mode",
     "pos_n_m", "pos_e_m", "pos_d_m", "vel_n_mps", "vel_e_mps", "vel_d_mps",
     "ref_n_m", "ref_e_m", "ref_d_m", "ref_yaw_deg",
@@ -23,7 +23,10 @@ FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
     "solve_ms", "iterations", "status", "fallback",
     "dist_n_mps2", "dist_e_mps2", "dist_d_mps2",
     "state_age_ms", "missed_deadline", "waypoint_index",
-    # extra columns, after the ones every reader relies on:
+)
+"""The columns every reader of a flight log relies on, in file order."""
+
+FLIGHT_LOG_COLUMNS: tuple[str, ...] = REQUIRED_COLUMNS + (
     "roll_deg", "pitch_deg", "yaw_deg", "loop_period_ms", "sent",
 )
 """The columns every reader relies on, then extra ones: measured attitude (deg), the time since

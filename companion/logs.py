@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.flightlog import REQUIRED_COLUMNS
+
 __all__ = [
     "GROUND_TRUTH_COLUMNS",
     "FLIGHT_LOG_COLUMNS",
@@ -50,16 +52,7 @@ GROUND_TRUTH_COLUMNS: tuple[str, ...] = (
 )
 """Columns of the plant's ground-truth log, in file order."""
 
-FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
-    "t_s", "vehicle_time_s", "phase", "mode",
-    "pos_n_m", "pos_e_m", "pos_d_m", "vel_n_mps", "vel_e_mps", "vel_d_mps",
-    "ref_n_m", "ref_e_m", "ref_d_m", "ref_yaw_deg",
-    "u_roll_rad", "u_pitch_rad", "u_dc_n",
-    "sp_roll_deg", "sp_pitch_deg", "sp_yaw_deg", "sp_thrust_norm",
-    "solve_ms", "iterations", "status", "fallback",
-    "dist_n_mps2", "dist_e_mps2", "dist_d_mps2",
-    "state_age_ms", "missed_deadline", "waypoint_index",
-)
+FLIGHT_LOG_COLUMNS: tuple[str, ...] = REQUIRED_COLUMNS
 """Columns of the companion's flight log; more may follow."""
 
 TEXT_COLUMNS: frozenset[str] = frozenset({"mode", "phase", "status"})

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -255,6 +255,16 @@ def _yes(flag: bool) -> str:
     return "**met**" if flag else "**not met**"
 
 
+def _claim_section(title: str, claim: dict, missing: str, head: Sequence[str],
+                   rows: Sequence[Sequence[str]], explanation: Callable[[], str]) -> list[str]:
+    """A claim's section: heading, goal and verdict, its table and what it means (or why it
+    was not evaluated)."""
+    if not claim["rows"]:
+        return [f"## {title}", "", missing, ""]
+    return ([f"## {title}", "", f"Goal: {claim['goal']}. Result: {_yes(claim['met'])}.", ""]
+            + _table(head, rows) + [explanation(), ""])
+
+
 def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     out = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     out += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
@@ -399,32 +409,23 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
 
     # Claims.
     oc = offset_claim(agg)
-    lines += ["## Offset-free MPC against the steady offset", "",
-              f"Goal: {oc['goal']}. Result: {_yes(oc['met'])}." if oc["rows"] else
-              "Not evaluated (needs paper-constant or breeze-hover with mpc-offset-free).", ""]
-    if oc["rows"]:
-        rows = []
-        for row in oc["rows"]:
-            ss = row["ss_error_3d_m"]
-            rows.append((row["case"], *(_cm(ss.get(c, math.nan), 2) for c in run.controllers),
-                         _cm(row["expected_plain_offset_m"], 2), _yes(row["met"])))
-        lines += _table(("case", *(f"{c} ss error [cm]" for c in run.controllers),
-                         "offset expected without integral action [cm]", "claim"), rows)
-        lines += [_offset_explanation(run, agg, oc), ""]
+    lines += _claim_section(
+        "Offset-free MPC against the steady offset", oc,
+        "Not evaluated (needs paper-constant or breeze-hover with mpc-offset-free).",
+        ("case", *(f"{c} ss error [cm]" for c in run.controllers),
+         "offset expected without integral action [cm]", "claim"),
+        [(row["case"], *(_cm(row["ss_error_3d_m"].get(c, math.nan), 2) for c in run.controllers),
+          _cm(row["expected_plain_offset_m"], 2), _yes(row["met"])) for row in oc["rows"]],
+        lambda: _offset_explanation(run, agg, oc))
     dr = dryden_ratios(agg)
-    lines += ["## Dryden turbulence: RMS relative to pid", "",
-              f"Goal: {dr['goal']}. Result: {_yes(dr['met'])}." if dr["rows"] else
-              "Not evaluated (needs a Dryden case with pid).", ""]
-    if dr["rows"]:
-        rows = []
-        for row in dr["rows"]:
-            rows.append((row["case"], row["figure"].replace("_3d_m", " 3-D"),
-                         *(_num(row["ratio_to_pid"].get(c, math.nan)) +
-                           f" ({_cm(row['rms_m'].get(c, math.nan))} cm)" for c in run.controllers),
-                         _yes(row["offset_free_met"])))
-        lines += _table(("case", "figure", *(f"{c} / pid" for c in run.controllers),
-                         "offset-free ≤ 0.5"), rows)
-        lines += [_dryden_explanation(run, agg, dr), ""]
+    lines += _claim_section(
+        "Dryden turbulence: RMS relative to pid", dr, "Not evaluated (needs a Dryden case with pid).",
+        ("case", "figure", *(f"{c} / pid" for c in run.controllers), "offset-free ≤ 0.5"),
+        [(row["case"], row["figure"].replace("_3d_m", " 3-D"),
+          *(_num(row["ratio_to_pid"].get(c, math.nan)) + f" ({_cm(row['rms_m'].get(c, math.nan))} cm)"
+            for c in run.controllers),
+          _yes(row["offset_free_met"])) for row in dr["rows"]],
+        lambda: _dryden_explanation(run, agg, dr))
 
     # Timing.
     lines += ["## Timing", "",

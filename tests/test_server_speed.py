@@ -150,8 +150,13 @@ def replay(truth: dict) -> dict:
     t = truth["t_s"]
     counts = truth["sp_rx_count"]
     rows = np.flatnonzero(np.diff(counts, prepend=0) > 0)
+    # A row's status is the session's as its batch began, and the plant steps up to the first
+    # step at or after the arrival, so a setpoint first counted at row k arrived in
+    # (t[k-2], t[k-1]]. The log rounds arrival times to 1 us, which can cross a step boundary:
+    # they are put back into the interval the rows prove.
+    arrived = np.clip(truth["sp_rx_t_s"][rows], t[rows - 2] + 1e-7, t[rows - 1])
     # Setpoints that arrived within one physics step share the last one's arrival time.
-    arrivals = np.repeat(truth["sp_rx_t_s"][rows], np.diff(counts, prepend=0)[rows].astype(int))
+    arrivals = np.repeat(arrived, np.diff(counts, prepend=0)[rows].astype(int))
     sent_at = [START_S]  # the script's own clock, accumulated as fly_scripted does
     while len(sent_at) < len(arrivals):
         sent_at.append(sent_at[-1] + SETPOINT_PERIOD_S)

@@ -43,8 +43,13 @@ iterations. Lower (1e2) converged a little faster still but stopped OSQP from pr
 unreachable hard terminal set infeasible (docs/bench-control.md)."""
 _INF = np.inf
 _S = osqp.SolverStatus
-_OSQP_FIXED_SETTINGS = dict(adaptive_rho=True, adaptive_rho_interval=25)
-"""OSQP settings that are not tuning parameters (fixed interval: deterministic iterations)."""
+_OSQP_FIXED_SETTINGS = dict(adaptive_rho=True, adaptive_rho_interval=100, check_dualgap=False)
+"""OSQP settings that are not tuning parameters. rho starts every solve at ``tuning.osqp_rho`` and
+is adapted only past 100 iterations: a closed-loop step needs 15-45, and rho adapted to one
+step's residuals and carried into the next (warm-started) steps made them thrash between
+1e-4 and 0.2 and doubled the iteration tail. The duality-gap test is off: the residual tests
+are the standard ones, and the gap, which carries the slack signs' multipliers, only delayed
+termination (docs/bench-control.md)."""
 _RELAXABLE = (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE, _S.OSQP_TIME_LIMIT_REACHED,
               _S.OSQP_MAX_ITER_REACHED)  # a hard terminal set then gets a second, relaxed solve
 COUPLED_STAGES = 1
@@ -138,6 +143,7 @@ class MpcController:
         xs = sel(NX, NX * n)
         slack_cols = sp.csr_matrix((np.full(NX * n, unit[0]), (np.arange(NX * n), self._is + np.repeat(np.arange(n), NX))),
                                    shape=(NX * n, nz))
+        self._row_soft = sum(m.shape[0] for m in rows)
         add(xs + slack_cols, np.tile(-t.x_max, n), _INF)
         add(xs - slack_cols, -_INF, np.tile(t.x_max, n))
         # slack signs; s_T's upper bound is 0 for a hard terminal set
@@ -170,7 +176,23 @@ class MpcController:
             warm_starting=True, polishing=t.osqp_polish, eps_abs=t.osqp_eps_abs,
             eps_rel=t.osqp_eps_rel, max_iter=t.osqp_max_iter,
             check_termination=t.osqp_check_termination, time_limit=self._attempt_budget_s,
-            **_OSQP_FIXED_SETTINGS)
+            rho=t.osqp_rho, **_OSQP_FIXED_SETTINGS)
+        self._cache_step_constants()
+
+    def _cache_step_constants(self) -> None:
+        """Per-step constants and views, so ``step`` does no more than it must."""
+        t, n = self.tuning, self.horizon
+        self._q_mat, self._r_mat, self._p_inf = t.q, t.r, self.lqr.p
+        self._neg_k = -self.lqr.k
+        self._du_ts = t.u_rate_max_per_s * t.ts_s
+        self._dyn_l = self._l[NX:NX * (n + 1)].reshape(n, NX)  # views: one write fills every stage
+        self._dyn_u = self._u[NX:NX * (n + 1)].reshape(n, NX)
+        self._no_targets = np.zeros((n + 1, NU))
+        lo_rows = self._l[self._row_soft:self._row_soft + NX * n].reshape(n, NX)
+        hi_rows = self._u[self._row_soft + NX * n:self._row_soft + 2 * NX * n].reshape(n, NX)
+        self._pos_lo, self._pos_hi = lo_rows[:, :3], hi_rows[:, :3]
+        self._pos_max = t.x_max[:3]
+        self._origin = np.zeros(3)
 
     @property
     def variable_count(self) -> int:
@@ -183,29 +205,31 @@ class MpcController:
         return self._l.size
 
     # -- per-step vector updates ---------------------------------------------------------------
-    def _set_vectors(self, x0: np.ndarray, u_prev: np.ndarray, x_s: np.ndarray, u_s: np.ndarray,
-                     d_mps2: np.ndarray) -> None:
-        t, n = self.tuning, self.horizon
-        q, r, p = t.q, t.r, self.lqr.p
-        self._q[:NX * n] = -(x_s[:n] @ q).ravel()
-        self._q[NX * n:NX * (n + 1)] = -p @ x_s[n]
-        self._q[self._iu:self._is] = -(u_s[:n] @ r).ravel()
-        c = self.model.bd @ d_mps2
+    def _set_vectors(self, x0: np.ndarray, first_move: tuple[np.ndarray, np.ndarray], x_s: np.ndarray,
+                     u_s: np.ndarray, d_mps2: np.ndarray) -> None:
+        """Load one step's vectors. The QP's positions are relative to ``x0``'s (the model is
+        translation invariant; only the position bounds move), so OSQP's relative tolerances
+        mean the same 1 m from home as 500 m from it."""
+        n = self.horizon
+        self._origin = origin = x0[:3].copy()
+        x0 = np.concatenate([np.zeros(3), x0[3:]])
+        x_s = x_s.copy()
+        x_s[:, :3] -= origin
+        self._pos_lo[:] = -self._pos_max - origin
+        self._pos_hi[:] = self._pos_max - origin
+        self._q[:NX * n] = -(x_s[:n] @ self._q_mat).ravel()
+        self._q[NX * n:NX * (n + 1)] = -self._p_inf @ x_s[n]
+        self._q[self._iu:self._is] = -(u_s[:n] @ self._r_mat).ravel()
         self._l[:NX] = self._u[:NX] = x0
-        self._l[NX:NX * (n + 1)] = self._u[NX:NX * (n + 1)] = np.tile(c, n)
-        lo, hi = first_move_bounds(u_prev, t)
-        self._l[self._row_u:self._row_u + NU] = lo
-        self._u[self._row_u:self._row_u + NU] = hi
+        self._dyn_l[:] = self._dyn_u[:] = self.model.bd @ d_mps2
+        self._l[self._row_u:self._row_u + NU], self._u[self._row_u:self._row_u + NU] = first_move
         if self.terminal_set is not None:
             row = self._row_terminal
             m = self.terminal_set.facets
             self._u[row:row + m] = self.terminal_set.h_vec + self.terminal_set.h_mat @ x_s[n]
-            du = t.u_rate_max_per_s * t.ts_s
-            offset = -self.lqr.k @ x_s[n] - u_s[n]  # -K x_N - u_{N-1} = offset + (u_N - u_{N-1})
-            self._u[row + m:row + m + NU] = np.full(NU, _INF)
-            self._l[row + m:row + m + NU] = offset - du
-            self._u[row + m + NU:row + m + 2 * NU] = offset + du
-            self._l[row + m + NU:row + m + 2 * NU] = -_INF
+            offset = self._neg_k @ x_s[n] - u_s[n]  # -K x_N - u_{N-1} = offset + (u_N - u_{N-1})
+            self._l[row + m:row + m + NU] = offset - self._du_ts  # (the other sides are +-inf)
+            self._u[row + m + NU:row + m + 2 * NU] = offset + self._du_ts
         self._solver.update(q=self._q, l=self._l, u=self._u)
 
     def _set_terminal_slack_upper(self, value: float) -> None:
@@ -241,12 +265,13 @@ class MpcController:
             d = self._observer.disturbance_mps2
             x_s, u_s = self._targets.targets(rows, d)
         else:
-            x_s, u_s = rows, np.zeros((n + 1, NU))
+            x_s, u_s = rows, self._no_targets
         x = predict_over_latency(self._latency, x, u_prev, d)
-        self._set_vectors(x, u_prev, x_s, u_s, d)
         disturbance = d.copy() if self._observer is not None else None
+        lo, hi = first_move_bounds(u_prev, self.tuning)
+        self._set_vectors(x, (lo, hi), x_s, u_s, d)
         try:
-            res = self._solver.solve(raise_error=False)
+            res = self._solve()
             status_val, iterations = res.info.status_val, res.info.iter
             relaxed = False
             hard_status = res.info.status
@@ -254,7 +279,7 @@ class MpcController:
                 self._set_terminal_slack_upper(_INF)
                 self._warm_start_from_last_solution()  # not from the failed attempt's iterates
                 try:
-                    res = self._solver.solve(raise_error=False)
+                    res = self._solve()
                 finally:
                     self._set_terminal_slack_upper(0.0)
                 status_val, iterations = res.info.status_val, iterations + res.info.iter
@@ -265,14 +290,26 @@ class MpcController:
                 or not np.all(np.isfinite(res.x)):
             return self._fallback(x, x_s, u_s, u_prev, res.info.status, iterations, disturbance)
         self._last_solution = (res.x.copy(), res.y.copy())
-        lo, hi = first_move_bounds(u_prev, self.tuning)
         u = limit_thrust_for_tilt(np.clip(res.x[self._iu:self._iu + NU], lo, hi), self.tuning)
         status = "optimal" if status_val == _S.OSQP_SOLVED else "optimal-inaccurate"
         if relaxed:
             status = f"relaxed: terminal set ({hard_status})"
         return ControlOutput(u=u, status=status, fallback=False, iterations=int(iterations),
-                             predicted_x=res.x[:NX * (n + 1)].reshape(n + 1, NX).copy(),
+                             predicted_x=self._predicted_states(res.x),
                              disturbance_mps2=disturbance)
+
+    def _predicted_states(self, z: np.ndarray) -> np.ndarray:
+        """x_0 .. x_N of a solution, in NED (the QP's positions are relative to x_0)."""
+        states = z[:NX * (self.horizon + 1)].reshape(self.horizon + 1, NX).copy()
+        states[:, :3] += self._origin
+        return states
+
+    def _solve(self):
+        """One OSQP solve; rho goes back to ``tuning.osqp_rho`` if this solve adapted it."""
+        res = self._solver.solve(raise_error=False)
+        if res.info.rho_updates:
+            self._solver.update_settings(rho=self.tuning.osqp_rho)
+        return res
 
     def _fallback(self, x, x_s, u_s, u_prev, reason: str, iterations: int, disturbance) -> ControlOutput:
         u = saturated_lqr(self._fallback_k, x, x_s[0], u_s[0], u_prev, self.tuning)
@@ -291,9 +328,9 @@ class MpcController:
         try:
             for signs in np.ndindex(2, 2, 2):
                 x0 = np.concatenate([REACHABILITY_STEP_M * (2 * np.array(signs) - 1), np.zeros(3)])
-                self._set_vectors(x0, np.zeros(NU), np.zeros((self.horizon + 1, NX)),
-                                  np.zeros((self.horizon + 1, NU)), np.zeros(3))
-                res = self._solver.solve(raise_error=False)
+                self._set_vectors(x0, first_move_bounds(np.zeros(NU), self.tuning),
+                                  np.zeros((self.horizon + 1, NX)), self._no_targets, np.zeros(3))
+                res = self._solve()
                 if res.info.status_val in (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE):
                     raise TuningError(
                         f"{field_path('terminal_set')}: O_inf cannot be reached in {self.horizon} steps "

@@ -109,13 +109,16 @@ class Tuning:
     """OSQP wall-time budget per step (s); beyond it the saturated LQR law is used."""
     osqp_eps_abs: float = 1.0e-4
     """OSQP absolute tolerance."""
-    osqp_eps_rel: float = 1.0e-4
+    osqp_eps_rel: float = 1.0e-3
     """OSQP relative tolerance."""
+    osqp_rho: float = 3.0e-3
+    """OSQP's ADMM step size rho at the start of every solve; OSQP adapts it only within a solve
+    that runs past 100 iterations (docs/bench-control.md)."""
     osqp_max_iter: int = 4000
     """OSQP iteration cap."""
     osqp_polish: bool = False
     """OSQP solution polishing."""
-    osqp_check_termination: int = 10
+    osqp_check_termination: int = 5
     """OSQP convergence check interval (iterations)."""
 
     # [pid] PX4 mc_pos_control defaults
@@ -225,8 +228,8 @@ _TABLES: dict[str, tuple[str, ...]] = {
                "tilt_rate_max_degps", "dc_rate_max_nps"),
     "observer": ("observer_pos_noise_m", "observer_vel_noise_mps", "observer_accel_noise_mps2",
                  "observer_disturbance_rate_mps3"),
-    "solver": ("time_budget_s", "osqp_eps_abs", "osqp_eps_rel", "osqp_max_iter", "osqp_polish",
-               "osqp_check_termination"),
+    "solver": ("time_budget_s", "osqp_eps_abs", "osqp_eps_rel", "osqp_rho", "osqp_max_iter",
+               "osqp_polish", "osqp_check_termination"),
     "pid": tuple(f.name for f in dataclasses.fields(Tuning) if f.name.startswith("pid_")),
 }
 _TABLE_OF = {name: table for table, names in _TABLES.items() for name in names}
@@ -250,7 +253,7 @@ def _validate(t: Tuning) -> None:
                 "dc_abs_max_n", "tilt_rate_max_degps", "dc_rate_max_nps", "observer_pos_noise_m",
                 "observer_vel_noise_mps", "observer_accel_noise_mps2",
                 "observer_disturbance_rate_mps3", "time_budget_s", "osqp_eps_abs", "osqp_eps_rel",
-                "pid_tilt_max_deg", "pid_xy_vel_max_mps", "pid_z_vel_max_up_mps",
+                "osqp_rho", "pid_tilt_max_deg", "pid_xy_vel_max_mps", "pid_z_vel_max_up_mps",
                 "pid_z_vel_max_down_mps")
     non_negative = ("latency_s", "pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
                     "pid_xy_vel_d", "pid_z_pos_p_per_s", "pid_z_vel_p_per_s",

@@ -141,10 +141,13 @@ def test_every_output_is_finite_and_inside_the_input_bounds(controllers, name, p
 
 
 @pytest.mark.parametrize("name", ["mpc", "mpc-offset-free"])
-def test_velocity_bound_is_met_when_feasible_with_the_scaled_slacks(name):
+@pytest.mark.parametrize("eps_rel, margin", [(1e-4, 0.01), (Tuning().osqp_eps_rel, 0.02)])
+def test_velocity_bound_is_met_when_feasible_with_the_scaled_slacks(name, eps_rel, margin):
     """The exact penalty, seen by OSQP through scaled slack variables, still enforces the soft
-    |v| <= 2 m/s bound on a long flight that saturates it (to OSQP's tolerance)."""
-    t = dataclasses.replace(Tuning(), latency_s=0.0, time_budget_s=1.0)
+    |v| <= 2 m/s bound on a long flight that saturates it, to OSQP's tolerance: within 1 cm/s
+    at eps_rel = 1e-4 (Euler model, ZOH plant), 2 cm/s at the default 1e-3 (primal residuals
+    up to ~1e-3 of the largest row, the 6 N of dc)."""
+    t = dataclasses.replace(Tuning(), latency_s=0.0, time_budget_s=1.0, osqp_eps_rel=eps_rel)
     mpc = make_controller(name, t)
     plant = linear_model(t.mass_kg, t.control_dt_s, "zoh")
     x, u, flown, predicted = np.zeros(6), np.zeros(3), 0.0, 0.0
@@ -156,7 +159,7 @@ def test_velocity_bound_is_met_when_feasible_with_the_scaled_slacks(name):
         x = plant.a @ x + plant.b @ u
         flown = max(flown, np.abs(x[3:]).max())
     assert flown > 1.95  # the bound is reached: the test exercises it
-    assert flown <= t.vel_abs_max_mps + 0.01 and predicted <= t.vel_abs_max_mps + 0.02
+    assert flown <= t.vel_abs_max_mps + margin and predicted <= t.vel_abs_max_mps + 2 * margin
 
 
 def test_warm_started_solution_equals_a_cold_start():
@@ -174,3 +177,37 @@ def test_warm_started_solution_equals_a_cold_start():
     assert ours.status == cold.status == "optimal"
     np.testing.assert_allclose(ours.u, cold.u, atol=2e-3)
     np.testing.assert_allclose(ours.predicted_x, cold.predicted_x, atol=5e-3)
+
+
+@pytest.mark.parametrize("name", ["mpc", "mpc-offset-free"])
+def test_a_step_far_from_home_is_the_step_at_home(name):
+    """The QP's positions are relative to the vehicle: 500 m away the same relative situation
+    gives the same answer (absolute positions in the QP made OSQP's relative tolerance, and
+    so the answer, depend on the distance from home)."""
+    t = dataclasses.replace(Tuning(), time_budget_s=1.0)
+    x = np.array([0.3, -0.2, 0.1, 0.5, 0.0, -0.2])
+    goal = np.array([1.0, 1.0, -1.0, 0, 0, 0])
+    away = np.array([500.0, -300.0, -40.0, 0, 0, 0])
+    home, far = make_controller(name, t), make_controller(name, t)
+    u_home = u_far = np.zeros(3)
+    for _ in range(5):  # a few warm-started steps, through the observer too
+        a, b = home.step(x, goal, u_home), far.step(x + away, goal + away, u_far)
+        np.testing.assert_allclose(a.u, b.u, atol=1e-6)
+        np.testing.assert_allclose(a.predicted_x + away, b.predicted_x, atol=1e-6)
+        u_home, u_far = a.u, b.u
+
+
+def test_the_position_bound_holds_where_it_is_reached():
+    """Flying at the 1000 m bound towards a reference beyond it, the vehicle stops at it."""
+    t = dataclasses.replace(Tuning(), latency_s=0.0, time_budget_s=1.0)
+    mpc = make_controller("mpc", t)
+    plant = linear_model(t.mass_kg, t.control_dt_s, "zoh")
+    x, u, north = np.array([997.0, 0, -10.0, 0, 0, 0]), np.zeros(3), []
+    for _ in range(int(8.0 / t.control_dt_s)):
+        out = mpc.step(x, np.array([1010.0, 0, -10.0, 0, 0, 0]), u)
+        assert not out.fallback
+        u = out.u
+        x = plant.a @ x + plant.b @ u
+        north.append(x[0])
+    assert max(north) <= t.pos_abs_max_m + 0.02
+    assert north[-1] > t.pos_abs_max_m - 0.05  # it flew up to the bound, not short of it

@@ -83,26 +83,35 @@ class DelayedPlant:
         return x
 
 
-def closed_loop_times(tuning: Tuning, name: str, steps: int, seed: int = 0, scenario: str = "step") -> dict:
-    """Time ``steps`` closed-loop controller steps on the delayed linear plant; returns the figures
-    of one configuration."""
-    controller = make_controller(name, tuning)
+def fly_closed_loop(controller, tuning: Tuning, steps: int, seed: int = 0, scenario: str = "step"):
+    """Fly ``steps`` control periods on the delayed linear plant in Gaussian force wind; yield
+    ``(x, reference, u_prev, output, seconds)`` per step, ``seconds`` being the wall time of
+    ``controller.step`` alone (what the caller does between steps is not timed)."""
     plant = DelayedPlant(tuning.mass_kg, tuning.latency_s)
     rng = np.random.default_rng(seed)
     preview_s = np.arange(tuning.horizon_steps + 1) * tuning.ts_s
     x, u = np.zeros(6), np.zeros(3)
-    times, iterations, fallbacks, statuses = [], [], 0, {}
     for k in range(steps):
         reference = bench_reference(scenario, k * tuning.control_dt_s, preview_s)
         t0 = time.perf_counter()
         out = controller.step(x, reference, u)
-        times.append(time.perf_counter() - t0)
-        iterations.append(out.iterations)
-        fallbacks += out.fallback
-        statuses[out.status] = statuses.get(out.status, 0) + 1
+        seconds = time.perf_counter() - t0
+        yield x, reference, u, out, seconds
         u = out.u
         x = plant.advance(x, k * tuning.control_dt_s, tuning.control_dt_s, u,
                           rng.normal(0.0, WIND_SIGMA_N, 3) / tuning.mass_kg)
+
+
+def closed_loop_times(tuning: Tuning, name: str, steps: int, seed: int = 0, scenario: str = "step") -> dict:
+    """Time ``steps`` closed-loop controller steps on the delayed linear plant; returns the figures
+    of one configuration."""
+    controller = make_controller(name, tuning)
+    times, iterations, fallbacks, statuses = [], [], 0, {}
+    for _, _, _, out, seconds in fly_closed_loop(controller, tuning, steps, seed, scenario):
+        times.append(seconds)
+        iterations.append(out.iterations)
+        fallbacks += out.fallback
+        statuses[out.status] = statuses.get(out.status, 0) + 1
     ms = np.array(times) * 1e3
     it = np.array(iterations)
     return {
@@ -114,6 +123,40 @@ def closed_loop_times(tuning: Tuning, name: str, steps: int, seed: int = 0, scen
         "constraints": getattr(controller, "constraint_count", None),
         "terminal_facets": getattr(getattr(controller, "terminal_set", None), "facets", None),
     }
+
+
+TIGHT_EPS = 1e-7
+
+
+def first_move_accuracy(tuning: Tuning, name: str, steps: int, scenario: str = "step") -> dict:
+    """How far the applied input of ``tuning``'s tolerances is from a solve to ``TIGHT_EPS``
+    of the same step (same state, reference and last input): p50/p99/max of |du| per input."""
+    controller = make_controller(name, tuning)
+    tight = make_controller(name, dataclasses.replace(
+        tuning, osqp_eps_abs=TIGHT_EPS, osqp_eps_rel=TIGHT_EPS, osqp_max_iter=400_000, time_budget_s=10.0))
+    errors = np.array([np.abs(out.u - tight.step(x, reference, u_prev).u)
+                       for x, reference, u_prev, out, _ in fly_closed_loop(controller, tuning, steps, 0, scenario)])
+    return {f"{stat}_{axis}": float(fn(errors[:, i]))
+            for stat, fn in (("p50", np.median), ("p99", lambda e: np.percentile(e, 99)), ("max", np.max))
+            for i, axis in enumerate(("roll_rad", "pitch_rad", "dc_n"))}
+
+
+def machine_jitter(samples: int = 2000) -> dict:
+    """Wall time of one fixed pure-Python workload (about 0.1 ms), ``samples`` times: this
+    machine's own p99/p50, against which the solve-time tail can be read."""
+    def work() -> int:
+        total = 0
+        for i in range(3000):
+            total += i * i
+        return total
+    times = []
+    for _ in range(samples):
+        t0 = time.perf_counter()
+        work()
+        times.append(time.perf_counter() - t0)
+    us = np.array(times) * 1e6
+    p50, p99 = float(np.percentile(us, 50)), float(np.percentile(us, 99))
+    return {"p50_us": p50, "p99_us": p99, "p99_over_p50": p99 / p50}
 
 
 PAPER_GOAL = np.array([1.0, 1.0, -1.0, 0.0, 0.0, 0.0])  # 1 m north, east and up (NED)
@@ -183,6 +226,14 @@ def paper_table(tuning: Tuning, seconds: float) -> list[dict]:
     return rows
 
 
+ACCURACY_HORIZON, ACCURACY_STEPS = 20, 600
+
+
+def _jitter_line(j: dict) -> str:
+    return (f"machine jitter (a fixed 0.1 ms workload): p50 {j['p50_us']:.0f} us, p99 {j['p99_us']:.0f} us, "
+            f"p99/p50 {j['p99_over_p50']:.2f}")
+
+
 def growth_exponent(horizons: list[int], values: list[float]) -> float:
     """Least-squares slope of log(value) against log(N): 1 means linear growth."""
     return float(np.polyfit(np.log(horizons), np.log(values), 1)[0])
@@ -214,7 +265,10 @@ def main(argv: list[str] | None = None) -> int:
     load_start = os.getloadavg()
     print(f"companion bench: {args.steps} closed-loop steps per row, control_dt_s={base.control_dt_s}, "
           f"ts_s={base.ts_s}, latency_s={base.latency_s} (plant delay), eps_abs={base.osqp_eps_abs}, "
-          f"python {platform.python_version()}, load average {load_start[0]:.2f} {load_start[1]:.2f} {load_start[2]:.2f}")
+          f"eps_rel={base.osqp_eps_rel}, rho={base.osqp_rho}, python {platform.python_version()}, "
+          f"load average {load_start[0]:.2f} {load_start[1]:.2f} {load_start[2]:.2f}")
+    jitter = [machine_jitter()]
+    print(_jitter_line(jitter[0]))
     print(f"{'scenario':8s} {'configuration':24s} {'N':>4s} {'vars':>5s} {'rows':>5s} {'facets':>6s} {'p50 ms':>8s} "
           f"{'p99 ms':>8s} {'max ms':>8s} {'iter p50':>8s} {'iter p99':>8s} {'fallback':>8s}")
     for scenario, (label, name, terminal), n in itertools.product(scenarios, CONFIGS, horizons):
@@ -232,7 +286,17 @@ def main(argv: list[str] | None = None) -> int:
               f"{row['max_ms']:8.3f} {row['iter_p50']:8.0f} {row['iter_p99']:8.0f} {row['fallbacks']:8d}",
               flush=True)
     load_end = os.getloadavg()
-    print(f"load average at the end {load_end[0]:.2f} {load_end[1]:.2f} {load_end[2]:.2f}")
+    jitter.append(machine_jitter())
+    print(f"load average at the end {load_end[0]:.2f} {load_end[1]:.2f} {load_end[2]:.2f}; {_jitter_line(jitter[1])}")
+    accuracy = None
+    if ACCURACY_HORIZON in horizons:
+        tuning = dataclasses.replace(base, horizon_steps=ACCURACY_HORIZON, terminal_set="hard")
+        accuracy = first_move_accuracy(tuning, "mpc", ACCURACY_STEPS, scenarios[0])
+        print(f"first move against a solve to {TIGHT_EPS:g} ({scenarios[0]}, terminal=hard, N={ACCURACY_HORIZON}, "
+              f"{ACCURACY_STEPS} steps): |d roll|, |d pitch| p50 "
+              f"{math.degrees(accuracy['p50_roll_rad']):.3f}/{math.degrees(accuracy['p50_pitch_rad']):.3f} deg, "
+              f"p99 {math.degrees(accuracy['p99_roll_rad']):.2f}/{math.degrees(accuracy['p99_pitch_rad']):.2f} deg; "
+              f"|d dc| p50 {accuracy['p50_dc_n']:.3f} N, p99 {accuracy['p99_dc_n']:.2f} N, max {accuracy['max_dc_n']:.2f} N")
     growth = {}
     if len(horizons) > 1:
         print("growth with N (slope of log p50 vs log N; 1 = linear):")
@@ -252,6 +316,8 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.json, "w") as fh:
             json.dump({"tuning": args.tuning, "steps": args.steps, "results": results, "growth": growth,
                        "load_average_start": load_start, "load_average_end": load_end,
+                       "machine_jitter_start": jitter[0], "machine_jitter_end": jitter[1],
+                       "first_move_accuracy": accuracy,
                        "python": platform.python_version(), "machine": platform.machine()}, fh, indent=2)
     return 0
 

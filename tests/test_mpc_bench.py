@@ -1,9 +1,14 @@
-"""The solve-time benchmark's plant: the linear model with the input delay the MPC compensates for."""
+"""The solve-time benchmark: its plant (the linear model with the input delay the MPC compensates
+for), its closed loop and its first-move accuracy figure."""
+
+import dataclasses
 
 import numpy as np
 
-from companion.bench import DelayedPlant
+from companion.bench import TIGHT_EPS, DelayedPlant, first_move_accuracy, fly_closed_loop
+from companion.controllers import make_controller
 from companion.model import linear_model, step
+from companion.tuning import Tuning
 
 
 def test_without_delay_the_plant_is_the_zoh_model():
@@ -31,3 +36,22 @@ def test_an_input_takes_effect_after_the_delay():
         if k == 0:
             np.testing.assert_allclose(x, 0.0)  # nothing sent has arrived yet
     np.testing.assert_allclose(x, y, atol=1e-12)
+
+
+def test_the_flown_loop_feeds_each_output_back_as_the_next_last_input():
+    t = dataclasses.replace(Tuning(), horizon_steps=10)
+    steps = list(fly_closed_loop(make_controller("mpc", t), t, 40))
+    assert len(steps) == 40
+    for (_, _, _, out, seconds), (x, _, u_prev, _, _) in zip(steps, steps[1:]):
+        np.testing.assert_array_equal(u_prev, out.u)
+        assert seconds > 0.0
+    assert np.abs(steps[-1][0][:3]).max() > 0.1  # the step reference moved it
+
+
+def test_first_move_accuracy_is_zero_against_itself_and_not_at_a_loose_tolerance():
+    """At the tight tolerance itself the two solves agree; at 1e-2 they do not (it can fail)."""
+    t = dataclasses.replace(Tuning(), horizon_steps=10, time_budget_s=10.0, osqp_max_iter=400_000)
+    exact = first_move_accuracy(dataclasses.replace(t, osqp_eps_abs=TIGHT_EPS, osqp_eps_rel=TIGHT_EPS), "mpc", 60)
+    loose = first_move_accuracy(dataclasses.replace(t, osqp_eps_abs=1e-2, osqp_eps_rel=1e-2), "mpc", 60)
+    assert max(exact.values()) < 1e-4
+    assert loose["max_dc_n"] > 10 * exact["max_dc_n"] and loose["max_dc_n"] > 1e-3

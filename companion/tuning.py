@@ -9,6 +9,7 @@ the field as ``table.key``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from dataclasses import dataclass
@@ -23,6 +24,11 @@ from companion.model import GRAVITY_MPS2
 PROFILE_NAMES = ("default", "paper")
 TERMINAL_SET_MODES = ("hard", "soft", "none")
 DISCRETISATIONS = ("euler", "zoh")
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
 
 
 class TuningError(ValueError):
@@ -150,45 +156,45 @@ class Tuning:
     def __post_init__(self) -> None:
         _validate(self)
 
-    # Derived quantities -------------------------------------------------------------------
-    @property
+    # Derived quantities (computed once; arrays read-only, they are shared) ----------------
+    @functools.cached_property
     def q(self) -> np.ndarray:
         """Q as a (6, 6) array."""
-        return np.array(self.state_cost_q, dtype=float)
+        return _read_only(np.array(self.state_cost_q, dtype=float))
 
-    @property
+    @functools.cached_property
     def r(self) -> np.ndarray:
         """R as a (3, 3) array."""
-        return np.array(self.input_cost_r, dtype=float)
+        return _read_only(np.array(self.input_cost_r, dtype=float))
 
-    @property
+    @functools.cached_property
     def weight_n(self) -> float:
         """m * g (N)."""
         return self.mass_kg * GRAVITY_MPS2
 
-    @property
+    @functools.cached_property
     def thrust_usable_n(self) -> float:
         """Total thrust the position controller may use, ``fraction * n * T_max`` (N)."""
         return self.thrust_usable_fraction * self.rotor_count * self.rotor_thrust_max_n
 
-    @property
+    @functools.cached_property
     def model_hover_thrust_norm(self) -> float:
         """Hover thrust implied by the vehicle fields, m g / (n T_max); PX4 calls it MPC_THR_HOVER."""
         return self.weight_n / (self.rotor_count * self.rotor_thrust_max_n)
 
-    @property
+    @functools.cached_property
     def u_min(self) -> np.ndarray:
         """Lower input bounds (roll_rad, pitch_rad, dc_n)."""
         tilt = math.radians(self.tilt_abs_max_deg)
-        return np.array([-tilt, -tilt, max(-self.dc_abs_max_n, -self.weight_n)])
+        return _read_only(np.array([-tilt, -tilt, max(-self.dc_abs_max_n, -self.weight_n)]))
 
-    @property
+    @functools.cached_property
     def u_max(self) -> np.ndarray:
         """Upper input bounds (roll_rad, pitch_rad, dc_n)."""
         tilt = math.radians(self.tilt_abs_max_deg)
-        return np.array([tilt, tilt, min(self.dc_abs_max_n, self.thrust_usable_n - self.weight_n)])
+        return _read_only(np.array([tilt, tilt, min(self.dc_abs_max_n, self.thrust_usable_n - self.weight_n)]))
 
-    @property
+    @functools.cached_property
     def thrust_tilt_coupling_n_per_rad(self) -> float:
         """Slope ``a`` of the coupling ``dc + a (|roll| + |pitch|) <= T_usable - m g`` (N/rad).
 
@@ -199,23 +205,23 @@ class Tuning:
         tilt = math.radians(self.tilt_abs_max_deg)
         return self.thrust_usable_n * (1.0 - math.cos(tilt)) / tilt
 
-    @property
+    @functools.cached_property
     def input_polytope(self) -> tuple[np.ndarray, np.ndarray]:
         """``(G, g)``: the thrust/tilt coupling rows ``G u <= g`` on top of the input box."""
         a = self.thrust_tilt_coupling_n_per_rad
         g_mat = np.array([[sr * a, sp * a, 1.0] for sr in (1.0, -1.0) for sp in (1.0, -1.0)])
-        return g_mat, np.full(4, self.thrust_usable_n - self.weight_n)
+        return _read_only(g_mat), _read_only(np.full(4, self.thrust_usable_n - self.weight_n))
 
-    @property
+    @functools.cached_property
     def u_rate_max_per_s(self) -> np.ndarray:
         """Input-rate bounds (rad/s, rad/s, N/s)."""
         tilt_rate = math.radians(self.tilt_rate_max_degps)
-        return np.array([tilt_rate, tilt_rate, self.dc_rate_max_nps])
+        return _read_only(np.array([tilt_rate, tilt_rate, self.dc_rate_max_nps]))
 
-    @property
+    @functools.cached_property
     def x_max(self) -> np.ndarray:
         """State bounds |x| <= x_max (m, m/s)."""
-        return np.array([self.pos_abs_max_m] * 3 + [self.vel_abs_max_mps] * 3)
+        return _read_only(np.array([self.pos_abs_max_m] * 3 + [self.vel_abs_max_mps] * 3))
 
 
 # Which TOML table each field lives in.

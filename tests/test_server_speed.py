@@ -2,8 +2,9 @@
 
 The 10x run must take a fraction of the wall time and give the same ground truth (same seed,
 same setpoint sequence) within a tolerance set by the client's reaction time, which is 10x
-longer in simulated time at 10x. And exactly: fed the arrival times a 10x run logged, the pure
-session reproduces that run's ground truth to the log's precision.
+longer in simulated time at 10x. And exactly: fed the arrival times a 30 s simulated flight at
+10x logged (about 3 s of wall time), the pure session reproduces that run's ground truth to the
+log's precision.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ START_S = 1.5  # the script starts at this sim time in both runs (the 10x plant 
 # matter); the flight then has two changes whose timing does: the climb and the tilt.
 OFFBOARD_S, CLIMB_S, TILT_S = START_S + 1.2, START_S + 1.7, START_S + 2.7
 FLIGHT_S = START_S + 3.7
+LONG_FLIGHT_S = START_S + 30.0  # the issue's 30 s simulated flight (replayed exactly below)
+SWAY_PERIOD_S = 2.0  # after TILT_S the tilt and thrust alternate: a long flight sways in place
 SETPOINT_PERIOD_S = 0.05
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 QUIET = (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
@@ -40,12 +43,15 @@ def scripted_setpoint(t_s: float) -> tuple[tuple[float, float, float, float], fl
         return LEVEL, 0.3
     if t_s < TILT_S:
         return LEVEL, 0.56
-    return quat_from_euler(math.radians(3.0), math.radians(-2.0), math.radians(10.0)), 0.5
+    sign = 1.0 if int((t_s - TILT_S) // SWAY_PERIOD_S) % 2 == 0 else -1.0
+    roll, pitch = math.radians(3.0 * sign), math.radians(-2.0 * sign)
+    return quat_from_euler(roll, pitch, math.radians(10.0)), 0.5 if sign > 0 else 0.48
 
 
-def fly_scripted(speed: float, log_path) -> float | None:
-    """Fly the script against a fresh plant at ``speed``; return the wall time of the flight,
-    or None if the plant's clock was past the script's start before the client was ready."""
+def fly_scripted(speed: float, log_path, flight_s: float = FLIGHT_S) -> float | None:
+    """Fly the script until sim time ``flight_s`` against a fresh plant at ``speed``; return the
+    wall time of the flight, or None if the plant's clock was past the script's start before
+    the client was ready."""
     sock = free_udp_socket()
     with PlantProcess("--speed-factor", str(speed), "--scenario", "paper-gaussian", "--seed", "3",
                       offboard_remote_port=sock.getsockname()[1], gcs_remote_port=free_udp_port(),
@@ -68,7 +74,7 @@ def fly_scripted(speed: float, log_path) -> float | None:
             wall_start = time.monotonic()
             next_sp = START_S
             armed = offboard = False
-            while client.sim_time_s() < FLIGHT_S:
+            while client.sim_time_s() < flight_s:
                 client.poll_once(0.005)
                 now = client.sim_time_s()
                 if not armed and now >= START_S + 0.1:
@@ -143,7 +149,7 @@ def test_speed_factor_10_is_faster_and_matches_real_time(tmp_path):
         assert run["sp_rx_count"][:n][upto][-1] >= 0.9 * expected
 
 
-def replay(truth: dict) -> dict:
+def replay(truth: dict, flight_s: float = FLIGHT_S) -> dict:
     """Fly a logged run again through the pure session: the commands and setpoints arrive at
     the simulated times the server's log says they did. Returns the replay's columns."""
     d = SessionDriver(make_session(scenario="paper-gaussian", seed=3))
@@ -167,7 +173,7 @@ def replay(truth: dict) -> dict:
         if hits.size:
             events.append((t[hits[0] - 1], what))
     for at, what in sorted(events, key=lambda e: (e[0], isinstance(e[1], int), e[1])):
-        if at > FLIGHT_S:
+        if at > flight_s:
             break
         d.run_until(at)
         if what == "arm":
@@ -177,7 +183,7 @@ def replay(truth: dict) -> dict:
         else:
             q, thrust = scripted_setpoint(sent_at[what])
             d.setpoint(q, thrust)
-    d.run_until(FLIGHT_S)
+    d.run_until(flight_s)
     out = io.StringIO()
     log = GroundTruthLog(out, physics_dt_s=0.002)
     for records, status in d.session.pop_log_batches():
@@ -188,14 +194,18 @@ def replay(truth: dict) -> dict:
             for i, name in enumerate(COLUMNS)}
 
 
-def test_a_10x_run_is_exactly_the_pure_session_fed_the_same_arrivals(tmp_path):
+def test_a_30_s_flight_at_10x_is_exactly_the_pure_session_fed_the_same_arrivals(tmp_path):
     for attempt in range(6):  # a late start (busy machine) is flown again
-        if fly_scripted(10.0, tmp_path / f"x10_{attempt}.csv") is not None:
+        wall = fly_scripted(10.0, tmp_path / f"x10_{attempt}.csv", LONG_FLIGHT_S)
+        if wall is not None:
             break
     logged = read_truth(tmp_path / f"x10_{attempt}.csv")
-    again = replay(logged)
+    again = replay(logged, LONG_FLIGHT_S)
     n = len(again["t_s"])
-    assert n > 2000 and np.array_equal(again["t_s"], logged["t_s"][:n])
+    print(f"\n{LONG_FLIGHT_S - START_S:.0f} s simulated at 10x: {wall:.2f} s wall")
+    assert n > 15000 and np.array_equal(again["t_s"], logged["t_s"][:n])
+    height = -logged["pos_d_m"][:n]
+    assert height[-1] > 0.5 and len(set(np.sign(logged["roll_rad"][:n][height > 0.5]))) > 1  # it swayed aloft
     for name in ("pos_n_m", "pos_e_m", "pos_d_m", "roll_rad", "pitch_rad", "yaw_rad",
                  "wind_force_e_n", "sp_thrust_norm", "rotor1_n", "sp_rx_count"):
         assert np.abs(again[name] - logged[name][:n]).max() <= 2e-6, name

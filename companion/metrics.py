@@ -284,16 +284,27 @@ def step_response(t_s: np.ndarray, y: np.ndarray, *, t_step_s: float, initial: f
     )
 
 
-def error_stats(t_s: np.ndarray, error: np.ndarray) -> ErrorStats:
-    """RMS, max |e| and mean of a tracking error, time-weighted. NaN for no samples."""
+def error_stats(t_s: np.ndarray, error: np.ndarray, mask: np.ndarray | None = None) -> ErrorStats:
+    """RMS, max |e| and mean of a tracking error, time-weighted, over the samples in ``mask``
+    (default all). Each sample weighs the time it is held on the full time base, so a window
+    that ends before a gap is not stretched across it. NaN for no samples."""
     t, e = _check_ty(t_s, error)
-    if t.size == 0:
+    w = sample_weights_s(t)
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != t.shape:
+            raise ValueError(f"t_s and mask differ in shape: {t.shape} vs {m.shape}")
+        e, w = e[m], w[m]
+    if e.size == 0:
         nan = float("nan")
         return ErrorStats(nan, nan, nan)
+    total = float(np.sum(w))
+    if total <= 0.0:
+        w, total = np.ones(e.size), float(e.size)
     return ErrorStats(
-        rms=float(np.sqrt(time_mean(t, e * e))),
+        rms=float(np.sqrt(np.sum(w * e * e) / total)),
         max_abs=float(np.max(np.abs(e))),
-        mean=time_mean(t, e),
+        mean=float(np.sum(w * e) / total),
     )
 
 
@@ -590,7 +601,7 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
         else:
             sse = float("nan")
         stats = error_stats(tm, err[:, k])
-        hold_stats = error_stats(tm[hold], err[hold, k])
+        hold_stats = error_stats(tm, err[:, k], hold)
         axes.append(AxisMetrics(
             axis=name, steps=len(responses),
             rise_time_s=_worst([r.rise_time_s for r in responses]),
@@ -611,8 +622,8 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
         mission_s=float(tm[-1] - tm[0]) if tm.size else 0.0,
         rms_3d_m=error_stats(tm, norm).rms,
         max_3d_m=error_stats(tm, norm).max_abs,
-        hold_rms_3d_m=error_stats(tm[hold], norm[hold]).rms,
-        hold_max_3d_m=error_stats(tm[hold], norm[hold]).max_abs,
+        hold_rms_3d_m=error_stats(tm, norm, hold).rms,
+        hold_max_3d_m=error_stats(tm, norm, hold).max_abs,
         hold_std_3d_m=float(math.sqrt(sum(a.hold_std_m**2 for a in axes))),
         steady_state_error_3d_m=float(np.linalg.norm([a.steady_state_error_m for a in axes])),
         max_tilt_deg=_max_deg(tilt_rad(roll[mission], pitch[mission])),

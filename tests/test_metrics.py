@@ -128,6 +128,22 @@ def test_rms_is_time_weighted_on_uneven_samples():
     assert m.error_stats(t, e).rms == pytest.approx(math.sqrt(0.1), rel=1e-3)
 
 
+def test_rms_over_a_masked_window_does_not_stretch_its_last_sample_across_the_gap():
+    """Two 2 s hold windows with a 3 s gap between; the first window's last sample is 0.3 m
+    off (the vehicle leaving early for the next waypoint). On the full time base it is held
+    for one 10 ms step; masked first, it would be held across the gap (RMS ~0.2 m)."""
+    t = np.arange(0.0, 7.0, 0.01)
+    e = np.full(t.size, 0.01)
+    hold = (t < 2.0) | (t >= 5.0)
+    last = np.flatnonzero(t < 2.0)[-1]
+    e[last] = 0.3
+    expected = math.sqrt((0.01 ** 2 * 399 + 0.3 ** 2) / 400)  # 400 samples of 10 ms each
+    s = m.error_stats(t, e, hold)
+    assert s.rms == pytest.approx(expected, rel=1e-2)
+    assert s.rms < 0.02 and s.max_abs == pytest.approx(0.3)
+    assert math.isnan(m.error_stats(t, e, np.zeros(t.size, bool)).rms)
+
+
 def test_tilt_and_limit_violations():
     assert m.tilt_rad(np.array([0.0]), np.array([0.3]))[0] == pytest.approx(0.3)
     roll = np.radians([10.0, 20.0])

@@ -59,6 +59,11 @@ DEGRADED_PERIOD_RATIO = 4.0
 """A flight whose longest control period (vehicle time) exceeds this many median periods —
 three control steps lost in a row — was starved of CPU: at speed factor S every wall-time
 stall weighs S times more. It is flown again (``--retries``) and flagged in the report."""
+DEGRADED_LATE_SHARE = 0.05
+"""So was a flight in which more than this share of the control periods ran over 1.5 median
+periods: a sustained starvation (seen: 9 % of the periods at 150-370 ms for a 100 ms loop, the
+telemetry 80 ms old, the hold RMS 51 cm where the same flight otherwise holds 2 cm) that no
+single period shows."""
 
 
 @dataclass(frozen=True)
@@ -183,7 +188,8 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
       over its last second) and dc_final_n;
     - loop: loop_rate_hz, solve_ms_p50/p99/max, state_age_ms_p50/p99, missed_deadlines,
       fallbacks, relaxed_steps, loop_period_ms_p50/max (vehicle ms between control steps),
-      timing_degraded (0/1, see DEGRADED_PERIOD_RATIO);
+      loop_late_share (of the periods over 1.5 median periods), timing_degraded (0/1, see
+      DEGRADED_PERIOD_RATIO and DEGRADED_LATE_SHARE);
     - link: sp_interval_ms_p50/p99, sp_jitter_ms (std of the inter-arrival time),
       sp_gap_ms_max, sp_rejected, failsafe (0/1).
     """
@@ -278,12 +284,15 @@ def _loop_figures(flight) -> dict[str, float]:
     period = flight["loop_period_ms"][controlled] if "loop_period_ms" in flight else np.zeros(0)
     period = period[np.isfinite(period)]
     if period.size:
-        out["loop_period_ms_p50"] = float(np.median(period))
+        p50 = float(np.median(period))
+        out["loop_period_ms_p50"] = p50
         out["loop_period_ms_max"] = float(np.max(period))
+        out["loop_late_share"] = float(np.mean(period > 1.5 * p50))
     else:
-        out["loop_period_ms_p50"] = out["loop_period_ms_max"] = float("nan")
+        out["loop_period_ms_p50"] = out["loop_period_ms_max"] = out["loop_late_share"] = float("nan")
     out["timing_degraded"] = float(
-        out["loop_period_ms_max"] > DEGRADED_PERIOD_RATIO * out["loop_period_ms_p50"])
+        out["loop_period_ms_max"] > DEGRADED_PERIOD_RATIO * out["loop_period_ms_p50"]
+        or out["loop_late_share"] > DEGRADED_LATE_SHARE)
     loop = m.loop_metrics(flight["vehicle_time_s"], flight["phase"], flight["solve_ms"],
                           flight["state_age_ms"], flight["missed_deadline"], flight["fallback"])
     status = flight["status"][controlled].astype(str)
@@ -475,7 +484,8 @@ def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> Fl
     """Fly one flight and measure it (in this process). Never raises: errors become outcomes.
 
     A flight that does not end ``landed``, or whose timing was degraded (a control period
-    longer than DEGRADED_PERIOD_RATIO median periods), is flown again, up to ``retries`` times,
+    longer than DEGRADED_PERIOD_RATIO median periods, or more than DEGRADED_LATE_SHARE of them
+    over 1.5 median periods), is flown again, up to ``retries`` times,
     with the same seed; the outcomes of the failed attempts stay in ``summary["retried"]`` and the
     report lists them. (An unattended benchmark on a shared machine must survive one bad
     moment; it must not hide a controller that cannot fly — a second failure is reported.)
@@ -497,7 +507,8 @@ def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> Fl
             break
         failures.append(outcome if outcome != "landed" else
                         f"landed, timing degraded (longest control period "
-                        f"{figures['loop_period_ms_max']:.0f} ms)")
+                        f"{figures['loop_period_ms_max']:.0f} ms, "
+                        f"{100 * figures['loop_late_share']:.0f} % of the periods over 1.5x the median)")
     summary["retried"] = failures
     return FlightResult(spec, outcome, time.monotonic() - t0, figures, str(flight_log),
                         str(truth_log), summary)

@@ -312,12 +312,14 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
         lines.append("")
     degraded = [r for r in run.results if r.metrics.get("timing_degraded")]
     if degraded:
-        lines += ["**Flights with degraded timing** (a control period over 4× the median: the "
-                  "machine starved the loop; their figures are less faithful — rerun on a "
-                  "quieter machine or at a lower `--speed-factor`):", ""]
+        lines += ["**Flights with degraded timing** (a control period over 4× the median, or "
+                  "over 5 % of them beyond 1.5×: the machine starved the loop; their figures are "
+                  "less faithful — rerun on a quieter machine or at a lower `--speed-factor`):", ""]
         lines += [f"- `{r.spec.run_id}`: longest control period "
                   f"{r.metrics['loop_period_ms_max']:.0f} ms (median "
-                  f"{r.metrics['loop_period_ms_p50']:.0f} ms)" for r in degraded]
+                  f"{r.metrics['loop_period_ms_p50']:.0f} ms), "
+                  f"{100 * r.metrics.get('loop_late_share', float('nan')):.0f} % of the periods "
+                  f"over 1.5× the median" for r in degraded]
         lines.append("")
     retried = [r for r in run.results if r.summary.get("retried")]
     if retried:

@@ -103,6 +103,30 @@ def test_a_stalled_control_loop_marks_the_flight_degraded(tmp_path):
     assert m["loop_period_ms_max"] == 250.0 and m["timing_degraded"] == 1.0
 
 
+def test_a_loop_late_in_many_steps_is_degraded_though_no_single_step_stalls(tmp_path):
+    """Sustained starvation: 10 % of the periods at 90 ms (1.8x the 50 ms median), none near
+    4x; 2 % of them is still healthy."""
+    flight = write_flight_log(tmp_path / "f.csv")
+    truth = write_ground_truth(tmp_path / "t.csv")
+    lines = flight.read_text().splitlines()
+    header_at = next(i for i, line in enumerate(lines) if not line.startswith("#"))
+    lines[header_at] += ",loop_period_ms"
+    rows = range(header_at + 1, len(lines))
+
+    def measured(every: int) -> dict:
+        out = list(lines)
+        for k, i in enumerate(rows):
+            out[i] += ",90.0" if k % every == 0 else ",50.0"
+        path = tmp_path / f"late_{every}.csv"
+        path.write_text("\n".join(out) + "\n")
+        return evaluate.measure(path, truth)
+
+    sustained, occasional = measured(10), measured(50)
+    assert sustained["loop_period_ms_max"] == 90.0 and sustained["timing_degraded"] == 1.0
+    assert sustained["loop_late_share"] == pytest.approx(0.1, abs=0.02)
+    assert occasional["timing_degraded"] == 0.0
+
+
 def test_several_seeds_show_mean_and_spread(tmp_path):
     results = [_result(tmp_path, "paper-constant", ctl, seed, extra=0.01 * seed)
                for ctl in ("mpc", "mpc-offset-free") for seed in (0, 1)]

@@ -55,6 +55,12 @@ _RELAXABLE = (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE, _
 COUPLED_STAGES = 1
 """Stages whose input carries the thrust/tilt coupling rows: the applied move always does; later
 predicted moves keep only the box (the rows slow ADMM down several-fold when active)."""
+FREE_SLACK_EPS_REL = 1e-4
+"""OSQP's relative tolerance, at most, in a solve whose terminal slack is free (the soft
+terminal set, the relaxed retry of a hard one). An active terminal slack carries multipliers of
+SLACK_COST, against which a 1e-3 relative dual tolerance is ~1: in a wind using 93 % of the
+tilt authority such answers eased off the tilt and the relaxed loop drifted downwind at
+1.2-1.8 m/s (tests/test_mpc.py); at 1e-4 it holds its ground."""
 REACHABILITY_STEP_M = 1.0
 """A hard terminal set must be reachable from rest this far from the reference (m, per axis)."""
 
@@ -174,7 +180,7 @@ class MpcController:
         self._solver.setup(
             self._p_mat, self._q, self._a_mat, self._l, self._u, verbose=False,
             warm_starting=True, polishing=t.osqp_polish, eps_abs=t.osqp_eps_abs,
-            eps_rel=t.osqp_eps_rel, max_iter=t.osqp_max_iter,
+            eps_rel=self._eps_rel(free_terminal_slack=t.terminal_set == "soft"), max_iter=t.osqp_max_iter,
             check_termination=t.osqp_check_termination, time_limit=self._attempt_budget_s,
             rho=t.osqp_rho, **_OSQP_FIXED_SETTINGS)
         self._cache_step_constants()
@@ -232,9 +238,15 @@ class MpcController:
             self._u[row + m + NU:row + m + 2 * NU] = offset + self._du_ts
         self._solver.update(q=self._q, l=self._l, u=self._u)
 
-    def _set_terminal_slack_upper(self, value: float) -> None:
-        self._u[self._row_slack + self.horizon] = value
+    def _eps_rel(self, *, free_terminal_slack: bool) -> float:
+        eps = self.tuning.osqp_eps_rel
+        return min(eps, FREE_SLACK_EPS_REL) if free_terminal_slack else eps
+
+    def _free_terminal_slack(self, free: bool) -> None:
+        """Relax (``free``) or restore the hard terminal set, with the tolerance that goes with it."""
+        self._u[self._row_slack + self.horizon] = _INF if free else 0.0
         self._solver.update(u=self._u)
+        self._solver.update_settings(eps_rel=self._eps_rel(free_terminal_slack=free))
 
     # -- public API ----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -276,12 +288,12 @@ class MpcController:
             relaxed = False
             hard_status = res.info.status
             if status_val in _RELAXABLE and self.terminal_set is not None and self.tuning.terminal_set == "hard":
-                self._set_terminal_slack_upper(_INF)
+                self._free_terminal_slack(True)
                 self._warm_start_from_last_solution()  # not from the failed attempt's iterates
                 try:
                     res = self._solve()
                 finally:
-                    self._set_terminal_slack_upper(0.0)
+                    self._free_terminal_slack(False)
                 status_val, iterations = res.info.status_val, iterations + res.info.iter
                 relaxed = True
         except Exception as exc:  # OSQP raises on internal errors: never let them reach the loop

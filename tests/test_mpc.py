@@ -9,6 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import solve_discrete_are
 
+from companion.bench import DelayedPlant
 from companion.controllers import limit_thrust_for_tilt, make_controller
 from companion.invariant import CACHE_ENV_VAR
 from companion.model import linear_model
@@ -211,3 +212,26 @@ def test_the_position_bound_holds_where_it_is_reached():
         north.append(x[0])
     assert max(north) <= t.pos_abs_max_m + 0.02
     assert north[-1] > t.pos_abs_max_m - 0.05  # it flew up to the bound, not short of it
+
+
+def test_the_relaxed_terminal_set_holds_against_a_wind_near_the_tilt_authority():
+    """4.8 N of steady wind on 1 kg needs 0.49 rad of the 0.52 rad tilt: the hard terminal set
+    is often unreachable and the relaxed retry decides. Knocked 3 m downwind at 1.2 m/s, the
+    offset-free MPC must turn back (its relaxed answers at eps_rel 1e-3 eased off the tilt and
+    the loop drifted away at 1.8 m/s: FREE_SLACK_EPS_REL)."""
+    t = dataclasses.replace(Tuning(), time_budget_s=5.0, osqp_max_iter=200_000)
+    mpc = make_controller("mpc-offset-free", t)
+    plant = DelayedPlant(t.mass_kg, t.latency_s)
+    hover = np.array([0.0, 0.0, -2.0, 0, 0, 0])
+    wind = np.array([0.0, 4.8, 0.0]) / t.mass_kg
+    x, u, relaxed = hover.copy(), np.zeros(3), 0
+    for k in range(200):
+        if k == 100:  # the observer has the wind by now
+            x = x + np.array([0.0, 3.0, 0.0, 0.0, 1.2, 0.0])
+            knocked_to = x[1]
+        out = mpc.step(x, hover, u)
+        relaxed += out.status.startswith("relaxed")
+        u = out.u
+        x = plant.advance(x, k * t.control_dt_s, t.control_dt_s, u, wind)
+    assert relaxed > 20  # the relaxed retry was flown
+    assert x[4] < 0.0 and x[1] < knocked_to + 1.5, (x[1], x[4])  # heading back upwind

@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from companion.bench import paper_wind_force_n
 from companion.controllers import make_controller
 from companion.invariant import CACHE_ENV_VAR
 from companion.model import continuous_matrices, linear_model, step
@@ -24,17 +25,6 @@ def _cache(tmp_path_factory):
         yield
 
 
-def wind_force_n(case: str, t_s: float, rng: np.random.Generator) -> np.ndarray:
-    """The paper's three winds on every axis: 0.1 N constant, 0.5 N gust 2.5-3.0 s, N(0, 0.1 N)."""
-    if case == "constant":
-        return np.full(3, 0.1)
-    if case == "gust":
-        return np.full(3, 0.5 if 2.5 <= t_s < 3.0 else 0.0)
-    if case == "gaussian":
-        return rng.normal(0.0, 0.1, 3)
-    return np.zeros(3)
-
-
 def fly(tuning, name, case, seconds=5.0, seed=0):
     # a generous wall-time budget: on a loaded machine the test must not depend on the clock
     # the paper's ideal attitude loop: no latency to bridge
@@ -49,7 +39,7 @@ def fly(tuning, name, case, seconds=5.0, seed=0):
         us_prev.append(u)
         outs.append(out)
         u = out.u
-        x = step(plant, x, u, wind_force_n(case, k * tuning.control_dt_s, rng) / tuning.mass_kg)
+        x = step(plant, x, u, paper_wind_force_n(case, k * tuning.control_dt_s, rng) / tuning.mass_kg)
         xs.append(x)
     return controller, np.array(xs), outs, np.array(us_prev)
 

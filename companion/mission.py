@@ -273,6 +273,14 @@ class ReferenceSample:
     """Index of the waypoint the reference is heading to or holding at."""
 
 
+TIME_RESOLUTION_S = 1e-9
+"""Resolution of mission time (s)."""
+
+
+def _on_time_grid(t_s: float) -> float:
+    return round(t_s / TIME_RESOLUTION_S) * TIME_RESOLUTION_S
+
+
 class MissionReference:
     """The mission's reference as a pure function of mission time t_s (0 = at the start
     waypoint), with positions offset by `origin_ned_m` (the takeoff point in the vehicle's local
@@ -289,13 +297,18 @@ class MissionReference:
             to = np.asarray(wp.pos_ned_m, dtype=float)
             dist = float(np.linalg.norm(to - prev))
             transit = dist / wp.speed_mps if wp.speed_mps > 0.0 else 0.0
-            self._segments.append((t, t + transit, t + transit + wp.hold_s, prev, to, i))
-            t += transit + wp.hold_s
+            t_arrive, t_end = _on_time_grid(t + transit), _on_time_grid(t + transit + wp.hold_s)
+            self._segments.append((t, t_arrive, t_end, prev, to, i))
+            t = t_end
             prev = to
         self.duration_s = t
 
     def sample(self, t_s: float) -> ReferenceSample:
-        """Reference at mission time `t_s` (clamped to [0, duration])."""
+        """Reference at mission time `t_s` (clamped to [0, duration]).
+
+        Times are compared at `TIME_RESOLUTION_S`: a reference sampled on a tick grid changes
+        at a segment boundary on the same tick whatever the rounding of the sum k * ts_s."""
+        t_s = _on_time_grid(t_s)
         seg = self._segments[-1]
         for s in self._segments:
             if t_s < s[2]:

@@ -34,6 +34,17 @@ def test_step_reference_holds_then_jumps():
     assert h[:, 0].tolist() == pytest.approx([10.0, 10.0, 11.0, 11.0])
 
 
+def test_a_reference_sampled_on_a_tick_grid_steps_on_the_same_tick_whatever_the_rounding():
+    ref = MissionReference(load_mission("paper"), origin_ned_m=(0.0, 0.0, 0.0))
+    # The flight loop's mission time: tick (anchor + k dt) minus the tick the mission started on.
+    for anchor, start in ((7.012, 4), (3.3, 19), (0.0, 0)):
+        ticks = [(anchor + (start + k) * 0.1) - (anchor + start * 0.1) for k in range(40)]
+        index = [ref.sample(t).waypoint_index for t in ticks]
+        assert index.index(1) == 30, (anchor, ticks[30])
+        first_seen = [ref.horizon(t, 0.1, 6)[-1, 0] for t in ticks].index(1.0)
+        assert first_seen == 25, (anchor, ticks[25])   # the preview sees it 5 ticks ahead
+
+
 def test_ramp_segments_move_at_speed_with_velocity_feedforward():
     ref = MissionReference(load_mission("square"), origin_ned_m=(0, 0, 0))
     s = ref.sample(2.0 + 1.5)           # 1.5 s into the first 4 m side at 1 m/s

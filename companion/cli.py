@@ -122,7 +122,8 @@ def print_summary(summary, out=None) -> None:
         print(f"control loop: {s.steps} steps at {s.rate_hz:.1f} Hz ({s.rate_wall_hz:.1f} Hz wall),"
               f" missed deadlines {s.missed_deadlines}, solve ms p50 {s.solve_ms_p50:.2f} "
               f"p99 {s.solve_ms_p99:.2f} max {s.solve_ms_max:.2f}, state age ms p50 "
-              f"{s.state_age_ms_p50:.1f} p99 {s.state_age_ms_p99:.1f}, fallbacks {s.fallbacks}",
+              f"{s.state_age_ms_p50:.1f} p99 {s.state_age_ms_p99:.1f}, fallbacks {s.fallbacks}, "
+              f"carried states {s.carried_states}",
               file=out)
     for e in summary.events:
         if any(word in e for word in ("watchdog", "telemetry lost", "yield", "geofence",

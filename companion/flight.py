@@ -38,6 +38,7 @@ from companion.clock import Clock, WallClock
 from companion.config import AppConfig
 from companion.flightlog import FlightLog, FlightLogRow
 from companion.mission import Mission, MissionReference, ramp_reference
+from companion.state_feed import StateFeed
 from companion.tuning import Tuning
 from companion.vehicle import (MAVSDK_LOG, FlightMode, LinkError, VehicleLink,
                                attitude_message, mode_name, route_mavsdk_log)
@@ -86,6 +87,8 @@ class LoopStats:
     period_ms_p99: float
     """Time between consecutive control steps, ms of the flight's clock."""
     fallbacks: int
+    carried_states: int = 0
+    """Steps with no new state sample since the last one: the last state was carried over."""
 
 
 @dataclass(frozen=True)
@@ -182,6 +185,8 @@ class _Flight:
         self.origin = np.zeros(3)
         self.mission_ref: MissionReference | None = None
         self.u_prev = np.zeros(3)
+        self.disturbance = np.zeros(3)
+        self.state_feed = StateFeed(self.tuning.mass_kg)
         self.solve_ms: list[float] = []
         self.state_age_ms: list[float] = []
         self.periods_ms: list[float] = []
@@ -310,19 +315,22 @@ class _Flight:
         self.watchdog.watch()
         self.set_stage("warmup", "takeoff")
         dt = self.tuning.control_dt_s
-        t_next = self.clock.now_s()
-        last_step = math.nan
+        # Ticks on a grid (anchor + k dt), so that the reference is sampled at the same mission
+        # times whatever the wake-up jitter: a step runs for the latest tick due, skipping those
+        # missed; the grid restarts only if the clock jumps back.
+        anchor, k = self.clock.now_s(), 0
+        last_wake = math.nan
         while self.stage != "done":
-            await self.clock.sleep_until(t_next)
+            await self.clock.sleep_until(anchor + k * dt)
             now_abs = self.clock.now_s()
-            late_s = now_abs - t_next
-            if late_s > dt or t_next - now_abs > 2 * dt:   # missed a period, or the clock jumped
-                t_next = now_abs
-            t_next += dt
-            t = now_abs - self.t0_s
-            period_ms = (t - last_step) * 1e3
-            last_step = t
-            await self.step(t, period_ms, deadline_abs_s=t_next)
+            if now_abs < anchor + (k - 2) * dt:
+                anchor, k = now_abs, 0
+            k = max(k, math.floor((now_abs - anchor) / dt))
+            tick = anchor + k * dt
+            k += 1
+            period_ms = (now_abs - last_wake) * 1e3
+            last_wake = now_abs
+            await self.step(tick - self.t0_s, period_ms, deadline_abs_s=anchor + k * dt)
 
     def set_stage(self, stage: str, phase: str | None = None) -> None:
         self.stage = stage
@@ -351,7 +359,9 @@ class _Flight:
             else:
                 horizon = self.horizon(t, state)
                 solve = self.loop.run_in_executor(
-                    self.solver, _timed_step, self.controller, state.x, horizon, self.u_prev)
+                    self.solver, _timed_step, self.controller,
+                    self.state_feed.state(state, state.x, t, self.u_prev, self.disturbance),
+                    horizon, self.u_prev)
                 # The watchdog stops the stream long before this; the limit only keeps the loop
                 # itself going (to hold and land) if a solve never returns.
                 limit_wall_s = max(1.0, 4.0 * self.cfg.safety.setpoint_timeout_s
@@ -367,6 +377,8 @@ class _Flight:
                 u = out.u
                 status = out.status
                 self.fallbacks += int(out.fallback)
+                if out.disturbance_mps2 is not None:
+                    self.disturbance = out.disturbance_mps2
             sp = self.attitude_setpoint(u, yaw, self.tuning.mass_kg, self.hover_thrust)
             values = (sp.roll_deg, sp.pitch_deg, sp.yaw_deg, sp.thrust_norm)
             if all(math.isfinite(v) for v in values) and 0.0 <= sp.thrust_norm <= 1.0:
@@ -530,6 +542,8 @@ class _Flight:
             self.offboard_confirmed = True
             self.event("OFFBOARD engaged")
             self.controller.reset()
+            self.disturbance = np.zeros(3)
+            self.state_feed.reset()
             self.climb_from = state.pos_ned_m.copy()
             self.set_stage("climb")
         elif stage_t > 7.0:
@@ -741,7 +755,7 @@ class _Flight:
             state_age_ms_p99=_percentile(self.state_age_ms, 99),
             period_ms_p50=_percentile(self.periods_ms, 50),
             period_ms_p99=_percentile(self.periods_ms, 99),
-            fallbacks=self.fallbacks)
+            fallbacks=self.fallbacks, carried_states=self.state_feed.carried)
 
     def final_outcome(self) -> str:
         if self.outcome:

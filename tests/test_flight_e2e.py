@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from companion.logs import read_flight_log
-from conftest import SPEED, fly_on_plant, read_truth, takeoff_point
+from conftest import SPEED, fast_config, fly_on_plant, read_truth, takeoff_point
 
 # (scenario, controller, plant speed factor, bound on the mean |error| per axis over the last
 # second of the hold, m). The paper's winds are small (0.1-0.5 N on 1 kg): the MPC ends within
@@ -30,8 +30,12 @@ def test_paper_mission_lands_on_target(tmp_path, scenario, controller, speed, bo
     assert summary.outcome == "landed", summary.events
     assert summary.mission_completed and summary.landed
     assert summary.stats.steps > 100 and summary.stats.solve_ms_p50 > 0.0
-    _assert_landed_on_target(read_truth(plant.log_path), read_flight_log(summary.log_path),
-                             scenario, bound_m)
+    flight = read_flight_log(summary.log_path)
+    _assert_landed_on_target(read_truth(plant.log_path), flight, scenario, bound_m)
+    # Steps run on a grid of control periods (the reference is sampled on it, so a step in it
+    # falls on the same tick whatever the wake-up jitter); the log keeps 6 digits.
+    periods = np.diff(flight["t_s"][flight["phase"] == "mission"]) / fast_config().tuning.control_dt_s
+    assert np.abs(periods - np.round(periods)).max() < 0.01
 
 
 def test_plain_mpc_keeps_an_offset_in_the_breeze(tmp_path):

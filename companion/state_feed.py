@@ -1,0 +1,44 @@
+"""The state handed to the controller at each control step.
+
+Normally the latest telemetry sample. When none has arrived since the last step (the link or the
+host starved the telemetry), feeding the same sample again would tell the controller that a
+moving vehicle stopped dead; a disturbance observer takes that for a gust of several m/s^2 and
+the loop pays for it for seconds. Instead the state used at the last step is carried over the
+time since with the model, the input sent then and the disturbance estimate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.model import linear_model, step as model_step
+
+
+class StateFeed:
+    """Per step: ``state(sample, x, t_s, u_sent, d_mps2)`` -> (6,) state (pos NED m, vel m/s)."""
+
+    def __init__(self, mass_kg: float) -> None:
+        self.mass_kg = mass_kg
+        self._last: tuple[object, np.ndarray, float] | None = None
+        self.carried = 0
+        """Steps that had no fresh sample."""
+
+    def reset(self) -> None:
+        self._last = None
+
+    def state(self, sample: object, x_measured: np.ndarray, t_s: float, u_sent: np.ndarray,
+              d_mps2: np.ndarray) -> np.ndarray:
+        """The state at flight time ``t_s`` (s): ``x_measured`` if ``sample`` (the telemetry
+        sample it came from, compared by identity) is new since the last call, else the last
+        returned state carried to ``t_s`` under ``u_sent`` (the input sent at the last call)
+        and the acceleration disturbance ``d_mps2`` (NED, m/s^2)."""
+        x = np.asarray(x_measured, dtype=float)
+        if self._last is not None and self._last[0] is sample:
+            _, x_then, t_then = self._last
+            x = x_then
+            if t_s > t_then:
+                model = linear_model(self.mass_kg, t_s - t_then, "zoh")
+                x = model_step(model, x_then, u_sent, d_mps2)
+            self.carried += 1
+        self._last = (sample, x, t_s)
+        return x

@@ -195,11 +195,15 @@ def replay(truth: dict, flight_s: float = FLIGHT_S) -> dict:
 
 
 def test_a_30_s_flight_at_10x_is_exactly_the_pure_session_fed_the_same_arrivals(tmp_path):
-    for attempt in range(6):  # a late start (busy machine) is flown again
+    # A late start, or a stream that began too late for the scripted OFFBOARD request (a busy
+    # machine descheduled the client: each of its wall ms is 10 ms of flight), is flown again.
+    for attempt in range(6):
         wall = fly_scripted(10.0, tmp_path / f"x10_{attempt}.csv", LONG_FLIGHT_S)
         if wall is not None:
-            break
-    logged = read_truth(tmp_path / f"x10_{attempt}.csv")
+            logged = read_truth(tmp_path / f"x10_{attempt}.csv")
+            if np.any(logged["mode"] == "OFFBOARD"):
+                break
+    assert wall is not None and np.any(logged["mode"] == "OFFBOARD"), "6 starved runs"
     again = replay(logged, LONG_FLIGHT_S)
     n = len(again["t_s"])
     print(f"\n{LONG_FLIGHT_S - START_S:.0f} s simulated at 10x: {wall:.2f} s wall")

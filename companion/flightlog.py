@@ -34,7 +34,7 @@ the previous control step (ms, in clock time) and whether the setpoint was actua
 streaming was stopped by a safety action)."""
 
 UNITS_COMMENT = (
-    "# t_s: companion clock time since the log opened, s (vehicle time with the vehicle clock);"
+    "# t_s: the step's tick, companion clock time since the log opened, s (vehicle time with the vehicle clock);"
     " vehicle_time_s: vehicle boot time of the state used, s\n"
     "# positions NED m relative to the vehicle's local origin, velocities NED m/s;"
     " u = (roll_rad, pitch_rad, dc_n = thrust - weight N);"

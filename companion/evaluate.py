@@ -526,7 +526,11 @@ def run_flights(specs: Sequence[FlightSpec], log_dir: str | Path, *, jobs: int,
             if progress:
                 progress(len(results), len(specs), results[i])
     else:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        from companion.plant_process import end_with_parent
+
+        # a worker (and so its plant) ends with us: a killed evaluation leaves no flight behind
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
+                                 initializer=end_with_parent) as pool:
             futures = {pool.submit(run_flight, specs[i], str(log_dir), retries=retries): i
                        for i in order}
             for fut in as_completed(futures):

@@ -28,9 +28,10 @@ class PlantError(RuntimeError):
     """The plant did not start (the message carries the tail of its stderr)."""
 
 
-def _end_with_parent() -> None:
-    """In the child, before exec (Linux): SIGTERM it when its parent dies, so a crashed or
-    killed companion never leaves a simulated vehicle behind. Elsewhere a no-op."""
+def end_with_parent() -> None:
+    """In a child process (before exec, or as a worker's initializer; Linux): SIGTERM it when
+    its parent dies, so a crashed or killed companion never leaves a simulated vehicle or a
+    flight behind. Elsewhere a no-op."""
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
@@ -103,7 +104,7 @@ class PlantProcess:
         self._proc = await asyncio.create_subprocess_exec(
             *self.command(), stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
             stderr=self._stderr_file, env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            preexec_fn=_end_with_parent if sys.platform == "linux" else None)
+            preexec_fn=end_with_parent if sys.platform == "linux" else None)
         try:
             line = await asyncio.wait_for(self._read_ready(), self.start_timeout_s)
         except (asyncio.TimeoutError, PlantError) as e:

@@ -8,10 +8,9 @@ offset-free observer takes all of that for a disturbance: in the paper's 1 m ste
 unwound. Driven by the acted input, measured attitude and the thrust in effect, it estimates what
 is not the vehicle's doing: the wind (and drag).
 
-Equivalent input: the command that the setpoint conversion would have turned into the attitude
-and thrust the vehicle had (its inverse), so that a vehicle doing as it is told gives back the
-command exactly and the observer's steady state, and with it offset-free tracking, is unchanged;
-what the linear model gets wrong about large tilts stays in the disturbance, as before.
+Equivalent input: the model (Eq. 1, NED) has ``a = (-g pitch, g roll, -dc / m) + d``; a thrust T
+(N) along ``-z_b`` (z_b: body z axis in NED) gives ``a = g e_down - T z_b / m``, so
+``pitch = T z_b[0] / (m g)``, ``roll = -T z_b[1] / (m g)``, ``dc = T z_b[2] - m g``.
 """
 
 from __future__ import annotations
@@ -33,14 +32,12 @@ def body_z_ned(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
 
 
 def equivalent_input(mass_kg: float, thrust_n: float, body_z: np.ndarray) -> np.ndarray:
-    """The command (roll_rad, pitch_rad, dc_n) that :func:`companion.setpoint.attitude_setpoint`
-    would have turned into a thrust ``thrust_n`` (N) along ``-body_z`` (NED): the inverse of the
-    setpoint conversion, so that a vehicle that does as it is told gives back the command."""
-    z = np.asarray(body_z, dtype=float)   # a mean of unit vectors may be a little shorter
-    # the conversion's thrust direction R(roll, pitch, 0) e_z = (cr sp, -sr, cr cp), any heading
-    roll = math.asin(max(-1.0, min(1.0, -z[1] / np.linalg.norm(z))))
-    pitch = math.atan2(z[0], z[2])
-    return np.array([roll, pitch, thrust_n * z[2] - mass_kg * GRAVITY_MPS2])
+    """(roll_rad, pitch_rad, dc_n) of the linear model giving the acceleration of ``thrust_n``
+    along ``-body_z`` (NED)."""
+    weight = mass_kg * GRAVITY_MPS2
+    z = np.asarray(body_z, dtype=float)
+    return np.array([-thrust_n * z[1] / weight, thrust_n * z[0] / weight,
+                     thrust_n * z[2] - weight])
 
 
 class ActedInput:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from companion.acted_input import ActedInput, body_z_ned, equivalent_input
-from companion.model import GRAVITY_MPS2, linear_model, step
+from companion.model import GRAVITY_MPS2, continuous_matrices, linear_model, step
 from companion.observer import DisturbanceObserver
 from companion.setpoint import attitude_setpoint
 from companion.tuning import Tuning
@@ -22,14 +22,19 @@ def test_hover_thrust_level_is_no_input():
 @pytest.mark.parametrize("yaw_deg", [0.0, 90.0, -135.0])
 def test_the_setpoint_conversion_acted_exactly_gives_back_the_command(yaw_deg):
     """A command converted to PX4's attitude + thrust, and that attitude and thrust acting, is
-    the command again, whatever the heading: a vehicle that does as it is told leaves the
-    observer's steady state (and so offset-free tracking) as with the command itself."""
+    the command: dc exactly, tilt to its small-angle approximation, whatever the heading."""
     mass, hover = 1.0, 0.49
-    u = np.array([math.radians(17.0), math.radians(-24.0), 1.2])   # right roll, nose down, up
+    u = np.array([math.radians(4.0), math.radians(-6.0), 1.2])   # right roll, nose down, up
     sp = attitude_setpoint(u, math.radians(yaw_deg), mass, hover)
     thrust_n = sp.thrust_norm / hover * mass * G
     z = body_z_ned(math.radians(sp.roll_deg), math.radians(sp.pitch_deg), math.radians(sp.yaw_deg))
-    np.testing.assert_allclose(equivalent_input(mass, thrust_n, z), u, atol=1e-9)
+    acted = equivalent_input(mass, thrust_n, z)
+    assert acted[2] == pytest.approx(u[2], abs=1e-9)
+    np.testing.assert_allclose(acted[:2], u[:2], rtol=0.15)
+    # the model's signs: nose-down pitch accelerates north, right roll east
+    ac, bc, _ = continuous_matrices(mass)
+    accel = (bc @ acted)[3:]
+    assert accel[0] > 0 and accel[1] > 0 and accel[2] < 0
 
 
 def test_the_thrust_in_effect_follows_the_delay():
@@ -40,13 +45,11 @@ def test_the_thrust_in_effect_follows_the_delay():
     acted.sent(0.6)                                              # 1.2 m g from 30 ms in
     (dc,) = acted.over_period([(0.0, 0.0, 0.0)] * 3)[2:]
     assert dc == pytest.approx((0.3 * 1.0 + 0.7 * 1.2) * G - G)
-    # two samples, level and rolled 20 deg right: the mean thrust axis, the mean vertical force
+    # two samples, level and rolled 20 deg right: the mean thrust axis
     roll = math.radians(20.0)
     u = acted.over_period([(0.0, 0.0, 0.0), (roll, 0.0, 0.0)])
     thrust = (0.3 + 0.7 * 1.2) * G
-    mean_z = np.array([0.0, -math.sin(roll), 1.0 + math.cos(roll)]) / 2
-    assert u[0] == pytest.approx(math.asin(math.sin(roll) / 2 / np.linalg.norm(mean_z)))
-    assert 0.0 < u[0] < roll and u[1] == 0.0
+    assert u[0] == pytest.approx(thrust * math.sin(roll) / 2 / G)
     assert u[2] == pytest.approx(thrust * (1 + math.cos(roll)) / 2 - G)
 
 

@@ -33,10 +33,8 @@ class LqrController:
     def reset(self) -> None:
         """Stateless."""
 
-    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
-             u_acted: np.ndarray | None = None) -> ControlOutput:
-        """``u = sat(-K (x_pred - r_0))``, ``x_pred`` = ``x`` carried over ``tuning.latency_s``
-        (``u_acted`` unused)."""
+    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
+        """``u = sat(-K (x_pred - r_0))``, ``x_pred`` = ``x`` carried over ``tuning.latency_s``."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
         x = predict_over_latency(self._latency, x, u_prev)
         u = saturated_lqr(self.k, x, reference[0], np.zeros(3), u_prev, self.tuning)
@@ -69,9 +67,8 @@ class PidController:
         self._vel_int = np.zeros(3)
         self._vel_last: np.ndarray | None = None
 
-    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
-             u_acted: np.ndarray | None = None) -> ControlOutput:
-        """One PX4-style position-control update over ``control_dt_s`` (``u_acted`` unused)."""
+    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
+        """One PX4-style position-control update over ``control_dt_s``."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
         t, dt = self.tuning, self.tuning.control_dt_s
         pos, vel = x[:3], x[3:]

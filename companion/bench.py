@@ -179,10 +179,8 @@ def paper_manoeuvre(tuning: Tuning, name: str, wind: str, seconds: float = 5.0, 
 
     The solver's wall-time budget is raised to 1 s so that the figures describe the control law,
     not the machine's load (the solve-time figures are the other table's), and ``latency_s`` is
-    0 and ``drag_n_per_mps`` 0: the linear plant has no delay (the paper's ideal attitude loop)
-    and no drag."""
-    tuning = dataclasses.replace(tuning, time_budget_s=max(tuning.time_budget_s, 1.0), latency_s=0.0,
-                                 drag_n_per_mps=0.0)
+    0: the linear plant has no delay (the paper's ideal attitude loop)."""
+    tuning = dataclasses.replace(tuning, time_budget_s=max(tuning.time_budget_s, 1.0), latency_s=0.0)
     controller = make_controller(name, tuning)
     plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
     rng = np.random.default_rng(seed)
@@ -254,8 +252,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="instead: the paper's manoeuvre per controller and wind (rise, overshoot, offset)")
     parser.add_argument("--seconds", type=float, default=5.0, help="flight time of --paper (default 5)")
     args = parser.parse_args(argv)
-    # The bench's plants are the linear model: no drag, so the observer is told there is none.
-    base = dataclasses.replace(load_tuning(args.tuning), drag_n_per_mps=0.0)
+    base = load_tuning(args.tuning)
     if args.paper:
         rows = paper_table(base, args.seconds)
         if args.json:

@@ -40,11 +40,8 @@ class ControlOutput:
 class Controller(Protocol):
     """What the flight loop calls."""
 
-    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
-             u_acted: np.ndarray | None = None) -> ControlOutput:
-        """Next input from the measured state (6,), reference (6,) or (H, 6), last applied
-        input (3,) and, when known, the input the vehicle actually had over the last period
-        (3,; measured attitude, thrust in effect: used by an estimator, not as a command)."""
+    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
+        """Next input from the measured state (6,), reference (6,) or (H, 6) and last applied input (3,)."""
         ...
 
     def reset(self) -> None:
@@ -88,17 +85,6 @@ def check_step_inputs(x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) 
     if u_prev.shape != (INPUT_SIZE,) or not np.all(np.isfinite(u_prev)):
         raise ValueError(f"u_prev: expected 3 finite numbers, got {u_prev!r}")
     return x, reference, u_prev
-
-
-def check_acted_input(u_acted: np.ndarray | None) -> np.ndarray | None:
-    """A float copy of ``u_acted`` (3,), or None if it is None or not finite (then unknown: a
-    bad telemetry sample must not stop the controller). ValueError for a wrong shape."""
-    if u_acted is None:
-        return None
-    u = np.array(u_acted, dtype=float)
-    if u.shape != (INPUT_SIZE,):
-        raise ValueError(f"u_acted: expected 3 numbers, got {u!r}")
-    return u if np.all(np.isfinite(u)) else None
 
 
 def reference_rows(reference: np.ndarray, count: int) -> np.ndarray:

@@ -35,7 +35,6 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from companion.clock import Clock, WallClock
-from companion.acted_input import ActedInput
 from companion.config import AppConfig
 from companion.flightlog import FlightLog, FlightLogRow
 from companion.mission import Mission, MissionReference, ramp_reference
@@ -188,8 +187,6 @@ class _Flight:
         self.u_prev = np.zeros(3)
         self.disturbance = np.zeros(3)
         self.state_feed = StateFeed(self.tuning.mass_kg)
-        self.acted: ActedInput | None = None
-        """Built once the hover thrust is known."""
         self.solve_ms: list[float] = []
         self.state_age_ms: list[float] = []
         self.periods_ms: list[float] = []
@@ -271,8 +268,6 @@ class _Flight:
             self.event(f"{e}; using the tuning's hover thrust {self.hover_thrust:.3f}")
         if not 0.05 < self.hover_thrust < 0.95:
             raise FlightAborted(f"refused: MPC_THR_HOVER = {self.hover_thrust:g} is implausible")
-        self.acted = ActedInput(self.tuning.mass_kg, self.hover_thrust, self.tuning.latency_s,
-                                self.tuning.control_dt_s)
         assert link.state is not None and link.attitude is not None
         self.origin = link.state.pos_ned_m.copy()
         self.yaw_rad = math.radians(link.attitude.yaw_deg)
@@ -351,7 +346,6 @@ class _Flight:
         age_ms = (wall_now - state.received_wall_s) * 1e3
         self.check_safety(t, state)
         controlling = self.stage in ("warmup", "engage", "climb", "mission", "descend")
-        attitudes = link.take_attitudes()
         ref, yaw, wp = self.reference(t, state)
         out = None
         u = np.full(3, math.nan)
@@ -364,13 +358,10 @@ class _Flight:
                 status = "idle"
             else:
                 horizon = self.horizon(t, state)
-                u_acted = None if self.acted is None else self.acted.over_period(
-                    (math.radians(a.roll_deg), math.radians(a.pitch_deg), math.radians(a.yaw_deg))
-                    for a in attitudes)
                 solve = self.loop.run_in_executor(
                     self.solver, _timed_step, self.controller,
                     self.state_feed.state(state, state.x, t, self.u_prev, self.disturbance),
-                    horizon, self.u_prev, u_acted)
+                    horizon, self.u_prev)
                 # The watchdog stops the stream long before this; the limit only keeps the loop
                 # itself going (to hold and land) if a solve never returns.
                 limit_wall_s = max(1.0, 4.0 * self.cfg.safety.setpoint_timeout_s
@@ -397,8 +388,6 @@ class _Flight:
             if sent:
                 self.watchdog.feed()
                 self.u_prev = np.asarray(u, dtype=float)
-                if self.acted is not None:
-                    self.acted.sent(sp.thrust_norm)
             self.steps += 1
             if math.isfinite(solve_ms):
                 self.solve_ms.append(solve_ms)
@@ -793,11 +782,11 @@ class _Flight:
             self.log.close()
 
 
-def _timed_step(controller: Any, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
-                u_acted: np.ndarray | None) -> tuple[Any, float]:
+def _timed_step(controller: Any, x: np.ndarray, reference: np.ndarray,
+                u_prev: np.ndarray) -> tuple[Any, float]:
     """controller.step with its wall time in ms (runs on the controller thread)."""
     t0 = time.perf_counter()
-    out = controller.step(x, reference, u_prev, u_acted)
+    out = controller.step(x, reference, u_prev)
     return out, (time.perf_counter() - t0) * 1e3
 
 

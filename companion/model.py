@@ -44,16 +44,12 @@ class LinearModel:
     method: Discretisation
 
 
-def continuous_matrices(mass_kg: float, drag_n_per_mps: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(Ac, Bc, Bdc)`` of ``dx/dt = Ac x + Bc u + Bdc d`` in NED (see the module docstring);
-    ``drag_n_per_mps`` > 0 adds linear drag on the ground velocity (not in the paper)."""
+def continuous_matrices(mass_kg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(Ac, Bc, Bdc)`` of ``dx/dt = Ac x + Bc u + Bdc d`` in NED (see the module docstring)."""
     if not mass_kg > 0.0:
         raise ValueError(f"mass_kg must be > 0, got {mass_kg!r}")
-    if not drag_n_per_mps >= 0.0:
-        raise ValueError(f"drag_n_per_mps must be >= 0, got {drag_n_per_mps!r}")
     ac = np.zeros((STATE_SIZE, STATE_SIZE))
     ac[0:3, 3:6] = np.eye(3)
-    ac[3:6, 3:6] = -drag_n_per_mps / mass_kg * np.eye(3)
     bc = np.zeros((STATE_SIZE, INPUT_SIZE))
     bc[3, 1] = -GRAVITY_MPS2  # pitch -> north
     bc[4, 0] = GRAVITY_MPS2  # roll -> east
@@ -81,11 +77,9 @@ def discretise(
     raise ValueError(f"unknown discretisation {method!r} (expected 'euler' or 'zoh')")
 
 
-def linear_model(mass_kg: float, dt_s: float, method: Discretisation = "euler",
-                 drag_n_per_mps: float = 0.0) -> LinearModel:
-    """The discrete NED model of Eq. (1) for a vehicle of ``mass_kg`` over ``dt_s`` (with
-    linear drag ``drag_n_per_mps``, N per m/s, if > 0)."""
-    ac, bc, bdc = continuous_matrices(mass_kg, drag_n_per_mps)
+def linear_model(mass_kg: float, dt_s: float, method: Discretisation = "euler") -> LinearModel:
+    """The discrete NED model of Eq. (1) for a vehicle of ``mass_kg`` over ``dt_s``."""
+    ac, bc, bdc = continuous_matrices(mass_kg)
     a, b = discretise(ac, bc, dt_s, method)
     _, bd = discretise(ac, bdc, dt_s, method)
     return LinearModel(a=a, b=b, bd=bd, dt_s=float(dt_s), mass_kg=float(mass_kg), method=method)

@@ -24,7 +24,7 @@ import osqp
 import scipy.sparse as sp
 
 from companion.baselines import saturated_lqr
-from companion.controllers import (ControlOutput, check_acted_input, check_step_inputs, first_move_bounds, limit_thrust_for_tilt,
+from companion.controllers import (ControlOutput, check_step_inputs, first_move_bounds, limit_thrust_for_tilt,
                                    reference_rows)
 from companion.invariant import (Polytope, cached_maximal_invariant_set, closed_loop_constraints, lqr,
                                  InvariantSetError)
@@ -263,19 +263,17 @@ class MpcController:
         if self._last_solution is not None:
             self._solver.warm_start(x=self._last_solution[0], y=self._last_solution[1])
 
-    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
-             u_acted: np.ndarray | None = None) -> ControlOutput:
+    def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
         """Solve the CFTOC towards ``reference`` (rows at ``t + k ts_s``) from ``x`` carried over
-        ``tuning.latency_s`` (the observer sees the measurement itself, and ``u_acted``)."""
+        ``tuning.latency_s`` (the observer sees the measurement itself)."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
-        u_acted = check_acted_input(u_acted)
         n = self.horizon
         rows = reference_rows(reference, n + 1).copy()
         reach = self.tuning.reference_distance_max_m
         rows[:, :3] = x[:3] + np.clip(rows[:, :3] - x[:3], -reach, reach)
         d = np.zeros(3)
         if self._observer is not None:
-            self._observer.update(x, u_prev, u_acted)
+            self._observer.update(x, u_prev)
             d = self._observer.disturbance_mps2
             x_s, u_s = self._targets.targets(rows, d)
         else:

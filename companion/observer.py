@@ -23,7 +23,7 @@ class DisturbanceObserver:
     """Steady-state Kalman filter on the disturbance-augmented model, at ``control_dt_s``.
 
     Call :meth:`update` once per control period with the measured state and the input sent at
-    the start of the period that just ended (and, over a real link, the input acted). With ``tuning.latency_s`` = L > 0 that input acts
+    the start of the period that just ended. With ``tuning.latency_s`` = L > 0 that input acts
     only after L: the first L of the period still carried the input sent before it, and the
     prediction says so (exact discretisation with an input delay, L capped at the period), so
     the filter does not mistake the latency for a disturbance.
@@ -32,19 +32,17 @@ class DisturbanceObserver:
     def __init__(self, tuning: Tuning) -> None:
         dt = tuning.control_dt_s
         # exact ZOH whatever the MPC uses: the filter models the sampled plant, not the predictor
-        drag = tuning.drag_n_per_mps
-        self.model: LinearModel = linear_model(tuning.mass_kg, dt, "zoh", drag)
+        self.model: LinearModel = linear_model(tuning.mass_kg, dt, "zoh")
         m = self.model
         self._a = np.block([[m.a, m.bd], [np.zeros((3, STATE_SIZE)), np.eye(3)]])
         delay = min(tuning.latency_s, dt)
-        early = linear_model(tuning.mass_kg, delay, "zoh", drag) if delay > 0.0 else None
-        late = linear_model(tuning.mass_kg, dt - delay, "zoh", drag) if delay < dt else None
+        early = linear_model(tuning.mass_kg, delay, "zoh") if delay > 0.0 else None
+        late = linear_model(tuning.mass_kg, dt - delay, "zoh") if delay < dt else None
         b_old = late.a @ early.b if early is not None and late is not None else (
             m.b if late is None else np.zeros_like(m.b))
         b_new = late.b if late is not None else np.zeros_like(m.b)
         pad = np.zeros((3, INPUT_SIZE))
         self._b_old, self._b_new = np.vstack([b_old, pad]), np.vstack([b_new, pad])
-        self._b = np.vstack([m.b, pad])
         self._c = np.hstack([np.eye(STATE_SIZE), np.zeros((STATE_SIZE, 3))])
         # White acceleration noise on each axis (pos, vel) plus a random-walk disturbance.
         sa2 = tuning.observer_accel_noise_mps2**2
@@ -64,12 +62,8 @@ class DisturbanceObserver:
         self._estimate = None
         self._u_before = None
 
-    def update(self, x_measured: np.ndarray, u_applied: np.ndarray,
-               u_acted: np.ndarray | None = None) -> np.ndarray:
-        """Predict with ``u_applied`` and correct with ``x_measured``; returns the estimate (9,).
-
-        ``u_acted``, when known, is the input the vehicle actually had over the period (see
-        :mod:`companion.acted_input`); the prediction then uses it as it is, with no delay."""
+    def update(self, x_measured: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
+        """Predict with ``u_applied`` and correct with ``x_measured``; returns the estimate (9,)."""
         y = np.asarray(x_measured, float)
         u_new = np.asarray(u_applied, float)
         u_old = u_new if self._u_before is None else self._u_before
@@ -77,10 +71,7 @@ class DisturbanceObserver:
         if self._estimate is None:
             self._estimate = np.concatenate([y, np.zeros(3)])
             return self._estimate.copy()
-        if u_acted is not None:
-            prior = self._a @ self._estimate + self._b @ np.asarray(u_acted, float)
-        else:
-            prior = self._a @ self._estimate + self._b_old @ u_old + self._b_new @ u_new
+        prior = self._a @ self._estimate + self._b_old @ u_old + self._b_new @ u_new
         self._estimate = prior + self.gain @ (y - self._c @ prior)
         return self._estimate.copy()
 

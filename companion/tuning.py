@@ -54,10 +54,6 @@ class Tuning:
     thrust_usable_fraction: float = 0.8
     """Fraction of the rotors' total maximum thrust the position controller may ask for; the
     rest is headroom for the attitude loop (a saturated mixer sacrifices collective thrust)."""
-    drag_n_per_mps: float = 1.0
-    """Linear drag of the airframe (N per m/s of airspeed; PX4 SIH's quadx: 1.0). The
-    disturbance observer models it, so that its estimate is the wind, not the vehicle's own
-    drag while it moves; the MPC predicts with the paper's drag-free model."""
 
     # [model]
     ts_s: float = 0.1
@@ -230,8 +226,7 @@ class Tuning:
 
 # Which TOML table each field lives in.
 _TABLES: dict[str, tuple[str, ...]] = {
-    "vehicle": ("mass_kg", "rotor_count", "rotor_thrust_max_n", "thrust_usable_fraction",
-                "drag_n_per_mps"),
+    "vehicle": ("mass_kg", "rotor_count", "rotor_thrust_max_n", "thrust_usable_fraction"),
     "model": ("ts_s", "control_dt_s", "discretisation", "latency_s"),
     "mpc": ("horizon_steps", "state_cost_q", "input_cost_r", "terminal_set",
             "state_slack_penalty", "terminal_slack_penalty", "reference_distance_max_m"),
@@ -266,7 +261,7 @@ def _validate(t: Tuning) -> None:
                 "observer_disturbance_rate_mps3", "time_budget_s", "osqp_eps_abs", "osqp_eps_rel",
                 "osqp_rho", "pid_tilt_max_deg", "pid_xy_vel_max_mps", "pid_z_vel_max_up_mps",
                 "pid_z_vel_max_down_mps")
-    non_negative = ("latency_s", "drag_n_per_mps", "pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
+    non_negative = ("latency_s", "pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
                     "pid_xy_vel_d", "pid_z_pos_p_per_s", "pid_z_vel_p_per_s",
                     "pid_z_vel_i_per_s2", "pid_z_vel_d")
     for name in positive + non_negative:

@@ -17,7 +17,6 @@ MAVSDK 4.x (`mavsdk.asyncio`) facts this module is built around:
 from __future__ import annotations
 
 import asyncio
-import collections
 import json
 import math
 import threading
@@ -202,7 +201,6 @@ class VehicleLink:
         self.vehicle_clock = VehicleClock(self.wall)
         self.state: StateSample | None = None
         self.attitude: AttitudeSample | None = None
-        self._attitudes_since: collections.deque[AttitudeSample] = collections.deque(maxlen=256)
         self.quaternion: tuple[float, float, float, float] | None = None   # (w, x, y, z) NED->FRD
         self.armed: bool | None = None
         self.flight_mode: FlightMode | None = None
@@ -331,13 +329,6 @@ class VehicleLink:
         if e.timestamp_us > 0:
             self.vehicle_clock.observe(vt, wall_s)
         self.attitude = AttitudeSample(e.roll_deg, e.pitch_deg, e.yaw_deg, vt)
-        self._attitudes_since.append(self.attitude)
-
-    def take_attitudes(self) -> list[AttitudeSample]:
-        """The ATTITUDE samples received since the last call (at most the latest 256)."""
-        samples = list(self._attitudes_since)
-        self._attitudes_since.clear()
-        return samples
 
     def _on_quaternion(self, q: Any) -> None:
         wall_s = self._rx()

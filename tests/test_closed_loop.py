@@ -27,8 +27,8 @@ def _cache(tmp_path_factory):
 
 def fly(tuning, name, case, seconds=5.0, seed=0):
     # a generous wall-time budget: on a loaded machine the test must not depend on the clock
-    # the paper's ideal attitude loop: no latency to bridge; its plant has no drag
-    tuning = dataclasses.replace(tuning, time_budget_s=1.0, latency_s=0.0, drag_n_per_mps=0.0)
+    # the paper's ideal attitude loop: no latency to bridge
+    tuning = dataclasses.replace(tuning, time_budget_s=1.0, latency_s=0.0)
     controller = make_controller(name, tuning)
     plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
     rng = np.random.default_rng(seed)

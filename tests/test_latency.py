@@ -52,8 +52,7 @@ def test_first_move_is_the_lqr_law_on_the_state_carried_over_the_latency():
 def fly_laggy(tuning: Tuning, name: str, seconds: float = 8.0, tau_s: float = 0.05,
               delay_s: float = 0.05, dt_s: float = 0.005):
     """Linear model behind a first-order input lag ``tau_s`` and a transport delay ``delay_s``."""
-    controller = make_controller(name, dataclasses.replace(tuning, time_budget_s=1.0,
-                                                           drag_n_per_mps=0.0))
+    controller = make_controller(name, dataclasses.replace(tuning, time_budget_s=1.0))
     ac, bc, _ = continuous_matrices(tuning.mass_kg)
     per_control = int(round(tuning.control_dt_s / dt_s))
     queue = [np.zeros(3)] * int(round(delay_s / dt_s))
@@ -86,7 +85,7 @@ def test_the_observer_does_not_mistake_the_latency_for_a_disturbance():
     from companion.observer import DisturbanceObserver
 
     def peak_spurious_estimate(latency_model_s: float) -> float:
-        t = dataclasses.replace(Tuning(), latency_s=latency_model_s, drag_n_per_mps=0.0)
+        t = dataclasses.replace(Tuning(), latency_s=latency_model_s)
         obs = DisturbanceObserver(t)
         lat, dt = 0.03, t.control_dt_s   # the plant's true latency, within one period
         early, late = linear_model(t.mass_kg, lat, "zoh"), linear_model(t.mass_kg, dt - lat, "zoh")

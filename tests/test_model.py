@@ -65,13 +65,3 @@ def test_bad_arguments():
         linear_model(1.0, -0.1)
     with pytest.raises(ValueError, match="discretisation"):
         linear_model(1.0, 0.1, "rk4")
-
-
-def test_linear_drag_decays_the_velocity_and_is_off_by_default():
-    ac, _, _ = continuous_matrices(2.0, drag_n_per_mps=1.0)
-    np.testing.assert_array_equal(ac[3:, 3:], -0.5 * np.eye(3))
-    assert not continuous_matrices(2.0)[0][3:, 3:].any()
-    m = linear_model(2.0, 1.0, "zoh", drag_n_per_mps=1.0)
-    np.testing.assert_allclose(m.a[3, 3], np.exp(-0.5))
-    with pytest.raises(ValueError, match="drag_n_per_mps"):
-        continuous_matrices(1.0, drag_n_per_mps=-0.1)

@@ -148,8 +148,7 @@ def test_velocity_bound_is_met_when_feasible_with_the_scaled_slacks(name, eps_re
     |v| <= 2 m/s bound on a long flight that saturates it, to OSQP's tolerance: within 1 cm/s
     at eps_rel = 1e-4 (Euler model, ZOH plant), 2 cm/s at the default 1e-3 (primal residuals
     up to ~1e-3 of the largest row, the 6 N of dc)."""
-    t = dataclasses.replace(Tuning(), latency_s=0.0, time_budget_s=1.0, osqp_eps_rel=eps_rel,
-                            drag_n_per_mps=0.0)  # the plant: the drag-free linear model
+    t = dataclasses.replace(Tuning(), latency_s=0.0, time_budget_s=1.0, osqp_eps_rel=eps_rel)
     mpc = make_controller(name, t)
     plant = linear_model(t.mass_kg, t.control_dt_s, "zoh")
     x, u, flown, predicted = np.zeros(6), np.zeros(3), 0.0, 0.0
@@ -220,7 +219,7 @@ def test_the_relaxed_terminal_set_holds_against_a_wind_near_the_tilt_authority()
     is often unreachable and the relaxed retry decides. Knocked 3 m downwind at 1.2 m/s, the
     offset-free MPC must turn back (its relaxed answers at eps_rel 1e-3 eased off the tilt and
     the loop drifted away at 1.8 m/s: FREE_SLACK_EPS_REL)."""
-    t = dataclasses.replace(Tuning(), time_budget_s=5.0, osqp_max_iter=200_000, drag_n_per_mps=0.0)
+    t = dataclasses.replace(Tuning(), time_budget_s=5.0, osqp_max_iter=200_000)
     mpc = make_controller("mpc-offset-free", t)
     plant = DelayedPlant(t.mass_kg, t.latency_s)
     hover = np.array([0.0, 0.0, -2.0, 0, 0, 0])

@@ -29,7 +29,7 @@ def test_a_fresh_sample_is_passed_through_and_a_repeated_one_is_carried():
 def _peak_disturbance_error(use_feed: bool) -> float:
     """A 10 Hz observer on the exact plant moving at 1 m/s under a steady input, with telemetry
     that misses three samples in a row: the peak error of its disturbance estimate (m/s^2)."""
-    tuning = Tuning(control_dt_s=0.1, drag_n_per_mps=0.0)
+    tuning = Tuning(control_dt_s=0.1)
     plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
     observer, feed = DisturbanceObserver(tuning), StateFeed(tuning.mass_kg)
     d_true = np.array([0.1, 0.1, -0.1])

@@ -585,7 +585,7 @@ class _Flight:
 
     def _from_mission(self, t: float, stage_t: float, state: Any) -> None:
         assert self.mission_ref is not None
-        if t - self.mission_t0 >= self.mission_ref.duration_s:
+        if self.mission_ref.finished(t - self.mission_t0):
             self.mission_completed = True
             self.event("mission complete, descending")
             self.descend_from = self.mission_ref.sample(self.mission_ref.duration_s).x_ref[:3]

@@ -325,6 +325,10 @@ class MissionReference:
             pos = b
         return ReferenceSample(np.concatenate([pos + self.origin_ned_m, vel]), yaw, i)
 
+    def finished(self, t_s: float) -> bool:
+        """True once mission time ``t_s`` has reached the end (compared as :meth:`sample` does)."""
+        return _on_time_grid(t_s) >= self.duration_s
+
     def horizon(self, t_s: float, ts_s: float, steps: int) -> np.ndarray:
         """(steps, 6) reference states at t_s + k * ts_s, k = 0..steps-1 (reference preview)."""
         return np.stack([self.sample(t_s + k * ts_s).x_ref for k in range(steps)])

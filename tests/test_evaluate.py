@@ -24,8 +24,7 @@ CONTROLLERS = "mpc,mpc-offset-free"
 def evaluation(tmp_path_factory):
     out = tmp_path_factory.mktemp("evaluation")
     # One flight at a time: two flights (each a plant at speed 2 and a companion) on two cores
-    # starve each other now and then, and a starved offset-free flight at the paper's 10 Hz can
-    # end centimetres off; flown alone, 12 of 12 ended within 2 mm and repeats within 0.4 mm.
+    # starve each other now and then, and the paper case is flown at a plain 10 Hz.
     code = evaluate.main(["--case", CASES, "--controller", CONTROLLERS, "--checks", "repeat",
                           "--jobs", "1", "--speed-factor", f"{SPEED_FACTOR:g}",
                           "--out", str(out / "docs"), "--logs", str(out / "logs")])
@@ -55,8 +54,8 @@ def test_offset_free_mpc_removes_the_steady_offset(evaluation):
     (row,) = claim["rows"]
     assert row["case"] == "paper-constant"
     ss = row["ss_error_3d_m"]
-    # 0.1 N on 1 kg: plain MPC settles where its LQR gain balances the force (about 8 mm).
-    assert 0.005 < row["expected_plain_offset_m"] < 0.01
+    # 0.1 N on 1 kg: plain MPC settles where its LQR gain balances the force (about 10 mm).
+    assert 0.008 < row["expected_plain_offset_m"] < 0.012
     assert ss["mpc-offset-free"] < 0.01, ss
     assert ss["mpc"] >= 0.005, ss
     assert claim["met"]

@@ -110,6 +110,9 @@ class MpcController:
         # slack variables in units where their exact penalty is SLACK_COST: slack = unit * variable
         unit = np.r_[np.full(n, SLACK_COST / t.state_slack_penalty), SLACK_COST / t.terminal_slack_penalty]
         self._p_mat = sp.block_diag(blocks + [sp.diags(unit ** 2 * _SLACK_QUADRATIC)], format="csc")
+        # block_diag keeps the zeros of the dense Q, R blocks (736 of 957 entries at N = 20),
+        # and OSQP would carry them through every KKT solve: 9 % of an iteration at N = 50
+        self._p_mat.eliminate_zeros()
         # constraints
         rows, lo, hi = [], [], []
 

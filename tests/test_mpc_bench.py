@@ -55,3 +55,10 @@ def test_first_move_accuracy_is_zero_against_itself_and_not_at_a_loose_tolerance
     loose = first_move_accuracy(dataclasses.replace(t, osqp_eps_abs=1e-2, osqp_eps_rel=1e-2), "mpc", 60)
     assert max(exact.values()) < 1e-4
     assert loose["max_dc_n"] > 10 * exact["max_dc_n"] and loose["max_dc_n"] > 1e-3
+
+
+def test_the_qp_cost_matrix_stores_no_zeros():
+    """Every stored entry of P is one OSQP factorises and multiplies on every iteration."""
+    controller = make_controller("mpc", dataclasses.replace(Tuning(), horizon_steps=20))
+    p = controller._p_mat
+    assert p.nnz > 0 and np.count_nonzero(p.data) == p.nnz

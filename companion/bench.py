@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from companion.controllers import make_controller
+from companion.mission import stage_means
 from companion.model import LinearModel, linear_model, step as model_step
 from companion.tuning import Tuning, TuningError, load_tuning
 
@@ -40,11 +41,15 @@ _CORNER = np.array([1.0, 1.0, -1.0])
 _RAMP_SPEED_MPS = 1.0
 
 
-def bench_reference(scenario: str, t_s: float, preview_s: np.ndarray) -> np.ndarray:
-    """Reference rows at ``t_s + preview_s``: the paper's 1 m step on every axis, back and forth
-    every 5 s (``step``), or the same corners joined by 1 m/s ramps with preview (``ramp``, the
-    kind of reference the flight loop sends)."""
-    times = t_s + preview_s
+def bench_reference(scenario: str, t_s: float, ts_s: float, rows: int) -> np.ndarray:
+    """(rows, 6) reference preview at ``t_s`` over stages of ``ts_s``, averaged per stage as the
+    flight loop's (:func:`companion.mission.stage_means`): the paper's 1 m step on every axis,
+    back and forth every 5 s (``step``), or the same corners joined by 1 m/s ramps (``ramp``)."""
+    return stage_means(lambda times: _scenario_states(scenario, times), t_s, ts_s, rows)
+
+
+def _scenario_states(scenario: str, times: np.ndarray) -> np.ndarray:
+    """(len, 6) reference states of a bench scenario at ``times`` (s)."""
     if scenario == "step":
         at_corner = (times // 5.0).astype(int) % 2 == 0
         rows = np.zeros((times.size, 6))
@@ -89,10 +94,10 @@ def fly_closed_loop(controller, tuning: Tuning, steps: int, seed: int = 0, scena
     ``controller.step`` alone (what the caller does between steps is not timed)."""
     plant = DelayedPlant(tuning.mass_kg, tuning.latency_s)
     rng = np.random.default_rng(seed)
-    preview_s = np.arange(tuning.horizon_steps + 1) * tuning.ts_s
     x, u = np.zeros(6), np.zeros(3)
     for k in range(steps):
-        reference = bench_reference(scenario, k * tuning.control_dt_s, preview_s)
+        reference = bench_reference(scenario, k * tuning.control_dt_s, tuning.ts_s,
+                                    tuning.horizon_steps + 1)
         t0 = time.perf_counter()
         out = controller.step(x, reference, u)
         seconds = time.perf_counter() - t0

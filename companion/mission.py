@@ -23,6 +23,7 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -289,49 +290,77 @@ class MissionReference:
     def __init__(self, mission: Mission, origin_ned_m: np.ndarray | tuple[float, float, float]):
         self.mission = mission
         self.origin_ned_m = np.asarray(origin_ned_m, dtype=float)
-        # Each segment: (t_start_s, t_arrive_s, t_end_s, from_pos, to_pos, waypoint index)
-        self._segments: list[tuple[float, float, float, np.ndarray, np.ndarray, int]] = []
+        # Per segment: start, arrival and end times (s), from and to positions, waypoint index
+        t_start, t_arrive, t_end, a, b = [], [], [], [], []
         t = 0.0
         prev = np.asarray(mission.start.pos_ned_m, dtype=float)
-        for i, wp in enumerate(mission.waypoints):
+        for wp in mission.waypoints:
             to = np.asarray(wp.pos_ned_m, dtype=float)
-            dist = float(np.linalg.norm(to - prev))
-            transit = dist / wp.speed_mps if wp.speed_mps > 0.0 else 0.0
-            t_arrive, t_end = _on_time_grid(t + transit), _on_time_grid(t + transit + wp.hold_s)
-            self._segments.append((t, t_arrive, t_end, prev, to, i))
-            t = t_end
-            prev = to
+            transit = float(np.linalg.norm(to - prev)) / wp.speed_mps if wp.speed_mps > 0.0 else 0.0
+            t_start.append(t)
+            t_arrive.append(_on_time_grid(t + transit))
+            t_end.append(_on_time_grid(t + transit + wp.hold_s))
+            a.append(prev)
+            b.append(to)
+            t, prev = t_end[-1], to
+        self._t_start, self._t_arrive, self._t_end = map(np.array, (t_start, t_arrive, t_end))
+        self._from, self._to = np.array(a), np.array(b)
         self.duration_s = t
+
+    def _segment(self, t_s: np.ndarray) -> np.ndarray:
+        """Index of the segment each (grid-rounded) time falls in; the last one past the end."""
+        return np.minimum(np.searchsorted(self._t_end, t_s, side="right"), len(self._t_end) - 1)
+
+    def states(self, t_s: np.ndarray) -> np.ndarray:
+        """(len, 6) reference states at mission times ``t_s`` (s, clamped to [0, duration])."""
+        t = np.maximum(np.round(np.asarray(t_s, dtype=float) / TIME_RESOLUTION_S), 0.0) \
+            * TIME_RESOLUTION_S
+        i = self._segment(t)
+        t0, t1, a, b = self._t_start[i], self._t_arrive[i], self._from[i], self._to[i]
+        moving = ((t < t1) & (t1 > t0))[:, None]
+        transit = np.where(t1 > t0, t1 - t0, 1.0)[:, None]
+        frac = np.clip((t - t0)[:, None] / transit, 0.0, 1.0)
+        pos = np.where(moving, a + frac * (b - a), b) + self.origin_ned_m
+        vel = np.where(moving, (b - a) / transit, 0.0)
+        return np.hstack([pos, vel])
 
     def sample(self, t_s: float) -> ReferenceSample:
         """Reference at mission time `t_s` (clamped to [0, duration]).
 
         Times are compared at `TIME_RESOLUTION_S`: a reference sampled on a tick grid changes
         at a segment boundary on the same tick whatever the rounding of the sum k * ts_s."""
-        t_s = _on_time_grid(t_s)
-        seg = self._segments[-1]
-        for s in self._segments:
-            if t_s < s[2]:
-                seg = s
-                break
-        t0, t_arrive, _, a, b, i = seg
-        yaw = math.radians(self.mission.waypoints[i].yaw_deg)
-        if t_s < t_arrive:
-            frac = max(0.0, (t_s - t0) / (t_arrive - t0))
-            vel = (b - a) / (t_arrive - t0)
-            pos = a + frac * (b - a)
-        else:
-            vel = np.zeros(3)
-            pos = b
-        return ReferenceSample(np.concatenate([pos + self.origin_ned_m, vel]), yaw, i)
+        x_ref = self.states(np.array([t_s]))[0]
+        i = int(self._segment(np.array([_on_time_grid(t_s)]))[0])
+        return ReferenceSample(x_ref, math.radians(self.mission.waypoints[i].yaw_deg), i)
 
     def finished(self, t_s: float) -> bool:
         """True once mission time ``t_s`` has reached the end (compared as :meth:`sample` does)."""
         return _on_time_grid(t_s) >= self.duration_s
 
     def horizon(self, t_s: float, ts_s: float, steps: int) -> np.ndarray:
-        """(steps, 6) reference states at t_s + k * ts_s, k = 0..steps-1 (reference preview)."""
-        return np.stack([self.sample(t_s + k * ts_s).x_ref for k in range(steps)])
+        """(steps, 6) reference preview: row 0 the reference at ``t_s``, row k the reference
+        averaged over the k-th stage, ``t_s + k ts_s ± ts_s / 2`` (see :func:`stage_means`)."""
+        return stage_means(self.states, t_s, ts_s, steps)
+
+
+STAGE_SAMPLES = 4
+"""Samples per stage for :func:`stage_means` (the midpoints of its quarters)."""
+
+
+def stage_means(states: Callable[[np.ndarray], np.ndarray], t_s: float, ts_s: float,
+                steps: int) -> np.ndarray:
+    """(steps, 6) rows: ``states(t_s)``, then for k >= 1 the mean of ``states`` over the stage
+    ``t_s + k ts_s ± ts_s / 2`` (exact for a piecewise-linear reference away from its kinks).
+
+    Point samples alias when the control period is shorter than the stage: a step in the
+    reference falls on a row on one control period and between two rows on the next, and the
+    MPC's first move alternated with it (7.6°, 0.9°, 10.9°, 6.5°, ... at 20 Hz with 0.1 s stages,
+    while OSQP took 45 instead of 25 iterations; docs/control.md). Averaged, the step moves
+    through the rows a quarter stage at a time."""
+    offsets = (np.arange(STAGE_SAMPLES) + 0.5) / STAGE_SAMPLES - 0.5
+    times = t_s + ts_s * (np.arange(1, steps)[:, None] + offsets[None, :])
+    means = states(times.ravel()).reshape(steps - 1, STAGE_SAMPLES, -1).mean(axis=1)
+    return np.vstack([states(np.array([t_s])), means])
 
 
 def ramp_reference(from_ned_m: np.ndarray, to_ned_m: np.ndarray, speed_mps: float,

@@ -41,8 +41,28 @@ def test_a_reference_sampled_on_a_tick_grid_steps_on_the_same_tick_whatever_the_
         ticks = [(anchor + (start + k) * 0.1) - (anchor + start * 0.1) for k in range(40)]
         index = [ref.sample(t).waypoint_index for t in ticks]
         assert index.index(1) == 30, (anchor, ticks[30])
-        first_seen = [ref.horizon(t, 0.1, 6)[-1, 0] for t in ticks].index(1.0)
-        assert first_seen == 25, (anchor, ticks[25])   # the preview sees it 5 ticks ahead
+        last_row = [ref.horizon(t, 0.1, 6)[-1, 0] for t in ticks]
+        # The last row averages the stage 0.45-0.55 s ahead: half of it past the step 5 ticks
+        # ahead, all of it 4.5 ticks ahead.
+        assert last_row[24:27] == [0.0, 0.5, 1.0], (anchor, ticks[25])
+
+
+def test_the_preview_moves_a_step_through_the_rows_at_the_control_rate():
+    """Control at 20 Hz over 0.1 s stages: point samples would see the step's share of the
+    preview grow by 0, 1, 0, 1 rows per tick (the MPC's first move alternated with it); the
+    stage means grow by half a row every tick."""
+    ref = MissionReference(load_mission("paper"), origin_ned_m=(0.0, 0.0, 0.0))
+    share = [ref.horizon(0.5 + 0.05 * k, 0.1, 21)[1:, 0].sum() for k in range(48)]
+    growth = np.diff(share)
+    assert growth[:9] == pytest.approx(np.zeros(9))            # the step not yet in the preview
+    assert growth[9:] == pytest.approx(np.full(growth.size - 9, 0.5))
+
+
+def test_stage_means_are_exact_on_a_ramp():
+    ref = MissionReference(load_mission("square"), origin_ned_m=(0.0, 0.0, 0.0))
+    h = ref.horizon(2.3, 0.1, 5)                   # on the first side, 1 m/s north
+    assert h[:, 0] == pytest.approx(0.3 + 0.1 * np.arange(5))
+    assert h[:, 3] == pytest.approx(np.ones(5))
 
 
 def test_ramp_segments_move_at_speed_with_velocity_feedforward():

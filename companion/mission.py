@@ -290,7 +290,8 @@ class MissionReference:
     def __init__(self, mission: Mission, origin_ned_m: np.ndarray | tuple[float, float, float]):
         self.mission = mission
         self.origin_ned_m = np.asarray(origin_ned_m, dtype=float)
-        # Per segment: start, arrival and end times (s), from and to positions, waypoint index
+        # Per segment (one per waypoint, same index): start, arrival and end times (s), from and
+        # to positions
         t_start, t_arrive, t_end, a, b = [], [], [], [], []
         t = 0.0
         prev = np.asarray(mission.start.pos_ned_m, dtype=float)
@@ -359,8 +360,9 @@ def stage_means(states: Callable[[np.ndarray], np.ndarray], t_s: float, ts_s: fl
     through the rows a quarter stage at a time."""
     offsets = (np.arange(STAGE_SAMPLES) + 0.5) / STAGE_SAMPLES - 0.5
     times = t_s + ts_s * (np.arange(1, steps)[:, None] + offsets[None, :])
-    means = states(times.ravel()).reshape(steps - 1, STAGE_SAMPLES, -1).mean(axis=1)
-    return np.vstack([states(np.array([t_s])), means])
+    now = states(np.array([t_s]))
+    means = states(times.ravel()).reshape(steps - 1, STAGE_SAMPLES, now.shape[1]).mean(axis=1)
+    return np.vstack([now, means])
 
 
 def ramp_reference(from_ned_m: np.ndarray, to_ned_m: np.ndarray, speed_mps: float,

@@ -22,10 +22,10 @@ import time
 
 import numpy as np
 
-from companion.controllers import make_controller
+from companion.control.controllers import make_controller
 from companion.mission import stage_means
-from companion.model import LinearModel, linear_model, step as model_step
-from companion.tuning import Tuning, TuningError, load_tuning
+from companion.control.model import LinearModel, linear_model, step as model_step
+from companion.control.tuning import Tuning, TuningError, load_tuning
 
 HORIZONS = (5, 10, 20, 50, 100)
 CONFIGS = (  # (label, controller name, terminal_set)

@@ -1,7 +1,7 @@
 """The app config: link, flight, safety, geofence and the controller tuning, from one TOML file.
 
 Tables: `[link]`, `[flight]`, `[safety]`, `[geofence]`, `[controller]` (`name`, `profile`) with
-sub-tables `[controller.<table>]` handed to `companion.tuning.tuning_from_dict` over the profile
+sub-tables `[controller.<table>]` handed to `companion.control.tuning.tuning_from_dict` over the profile
 (`[controller.mpc] horizon_steps = 10`, ...). Every key is optional; the defaults are the bundled
 `companion/configs/default.toml`. Times are in the companion's clock: vehicle seconds when flying
 on the vehicle clock (the default), which is what keeps a sped-up simulation faithful.
@@ -19,7 +19,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from companion.tuning import Tuning, TuningError, load_tuning, tuning_from_dict
+from companion.control.tuning import Tuning, TuningError, load_tuning, tuning_from_dict
 
 CONTROLLER_NAMES = ("mpc", "mpc-offset-free", "lqr", "pid")
 CLOCK_KINDS = ("vehicle", "wall")

@@ -329,9 +329,9 @@ def expected_plain_offset_m(profile: str, force_ned_n: Sequence[float]) -> float
     LQR u = −K (x − r)) under a constant force: at equilibrium B_c u = −F/m and the position
     error is −K_pos⁻¹ u (as tests/test_closed_loop.py derives). NaN if it cannot be computed."""
     try:
-        from companion.invariant import lqr
-        from companion.model import continuous_matrices, linear_model
-        from companion.tuning import load_tuning
+        from companion.control.invariant import lqr
+        from companion.control.model import continuous_matrices, linear_model
+        from companion.control.tuning import load_tuning
         t = load_tuning(profile)
         model = linear_model(t.mass_kg, t.ts_s, t.discretisation)  # type: ignore[arg-type]
         k = lqr(model.a, model.b, t.q, t.r).k
@@ -436,7 +436,7 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
     """
     from companion import flight as flight_mod
     from companion.plant_process import PlantProcess
-    from companion.tuning import load_tuning
+    from companion.control.tuning import load_tuning
 
     case = CASES[spec.case]
     tuning = load_tuning(case.profile)

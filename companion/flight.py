@@ -39,7 +39,7 @@ from companion.config import AppConfig
 from companion.flightlog import FlightLog, FlightLogRow
 from companion.mission import Mission, MissionReference, ramp_reference
 from companion.state_feed import StateFeed
-from companion.tuning import Tuning
+from companion.control.tuning import Tuning
 from companion.vehicle import (MAVSDK_LOG, FlightMode, LinkError, VehicleLink,
                                attitude_message, mode_name, route_mavsdk_log)
 from companion.watchdog import Watchdog
@@ -160,8 +160,8 @@ class _Flight:
 
     def __init__(self, options: FlightOptions, link: VehicleLink, clock: Clock,
                  ui: FlightUI | None, interrupt: asyncio.Event | None) -> None:
-        from companion.controllers import make_controller
-        from companion.setpoint import attitude_setpoint
+        from companion.control.controllers import make_controller
+        from companion.control.setpoint import attitude_setpoint
 
         self.o = options
         self.cfg = options.config

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.model import linear_model, step as model_step
+from companion.control.model import linear_model, step as model_step
 
 
 class StateFeed:

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from companion.baselines import LqrController, PidController, _acceleration_to_input
-from companion.model import GRAVITY_MPS2
-from companion.tuning import Tuning
+from companion.control.baselines import LqrController, PidController, _acceleration_to_input
+from companion.control.model import GRAVITY_MPS2
+from companion.control.tuning import Tuning
 
 
 def test_acceleration_to_tilt_signs_and_tilt_limit():

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from companion.bench import paper_wind_force_n
-from companion.controllers import make_controller
-from companion.invariant import CACHE_ENV_VAR
-from companion.model import continuous_matrices, linear_model, step
-from companion.tuning import Tuning, load_tuning
+from companion.control.controllers import make_controller
+from companion.control.invariant import CACHE_ENV_VAR
+from companion.control.model import continuous_matrices, linear_model, step
+from companion.control.tuning import Tuning, load_tuning
 
 GOAL = np.array([1.0, 1.0, -1.0, 0.0, 0.0, 0.0])
 WIND_CASES = ("constant", "gust", "gaussian")

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from companion import invariant
-from companion.invariant import (CACHE_ENV_VAR, cached_maximal_invariant_set, closed_loop_constraints,
+from companion.control import invariant
+from companion.control.invariant import (CACHE_ENV_VAR, cached_maximal_invariant_set, closed_loop_constraints,
                                  decoupled_maximal_invariant_set, lqr, maximal_invariant_set)
-from companion.model import linear_model
-from companion.tuning import Tuning
+from companion.control.model import linear_model
+from companion.control.tuning import Tuning
 
 
 @pytest.fixture(scope="module", params=["box", "coupled"])

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from companion.controllers import make_controller
-from companion.invariant import CACHE_ENV_VAR
-from companion.model import continuous_matrices, linear_model
-from companion.mpc import MpcController
-from companion.tuning import Tuning
+from companion.control.controllers import make_controller
+from companion.control.invariant import CACHE_ENV_VAR
+from companion.control.model import continuous_matrices, linear_model
+from companion.control.mpc import MpcController
+from companion.control.tuning import Tuning
 
 GOAL = np.array([1.0, 1.0, -1.0, 0.0, 0.0, 0.0])
 
@@ -82,7 +82,7 @@ def test_the_observer_does_not_mistake_the_latency_for_a_disturbance():
     """A plant whose input acts ``latency_s`` late, in calm air, flown through a step: the
     latency-aware filter keeps its disturbance estimate near zero; one that ignores the delay
     reads the late response as wind."""
-    from companion.observer import DisturbanceObserver
+    from companion.control.observer import DisturbanceObserver
 
     def peak_spurious_estimate(latency_model_s: float) -> float:
         t = dataclasses.replace(Tuning(), latency_s=latency_model_s)

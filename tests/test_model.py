@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from companion.model import GRAVITY_MPS2, continuous_matrices, discretise, linear_model, step
-from companion.setpoint import quaternion_from_euler, rotation_from_quaternion
+from companion.control.model import GRAVITY_MPS2, continuous_matrices, discretise, linear_model, step
+from companion.control.setpoint import quaternion_from_euler, rotation_from_quaternion
 
 
 def nonlinear_acceleration(roll: float, pitch: float, dc_n: float, mass_kg: float) -> np.ndarray:

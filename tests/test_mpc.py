@@ -10,11 +10,11 @@ from hypothesis import strategies as st
 from scipy.linalg import solve_discrete_are
 
 from companion.bench import DelayedPlant
-from companion.controllers import limit_thrust_for_tilt, make_controller
-from companion.invariant import CACHE_ENV_VAR
-from companion.model import linear_model
-from companion.mpc import MpcController
-from companion.tuning import Tuning
+from companion.control.controllers import limit_thrust_for_tilt, make_controller
+from companion.control.invariant import CACHE_ENV_VAR
+from companion.control.model import linear_model
+from companion.control.mpc import MpcController
+from companion.control.tuning import Tuning
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -6,9 +6,9 @@ import dataclasses
 import numpy as np
 
 from companion.bench import TIGHT_EPS, DelayedPlant, first_move_accuracy, fly_closed_loop
-from companion.controllers import make_controller
-from companion.model import linear_model, step
-from companion.tuning import Tuning
+from companion.control.controllers import make_controller
+from companion.control.model import linear_model, step
+from companion.control.tuning import Tuning
 
 
 def test_without_delay_the_plant_is_the_zoh_model():

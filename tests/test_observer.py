@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from companion.model import linear_model, step
-from companion.observer import DisturbanceObserver, TargetCalculator
-from companion.tuning import Tuning
+from companion.control.model import linear_model, step
+from companion.control.observer import DisturbanceObserver, TargetCalculator
+from companion.control.tuning import Tuning
 
 
 def run_observer(noise_pos_m, noise_vel_mps, seconds):

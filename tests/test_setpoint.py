@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.setpoint import attitude_setpoint, euler_from_rotation, quaternion_from_euler, rotation_from_quaternion
+from companion.control.setpoint import attitude_setpoint, euler_from_rotation, quaternion_from_euler, rotation_from_quaternion
 
 
 def body_axes(q):

@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from companion.model import linear_model, step
-from companion.observer import DisturbanceObserver
+from companion.control.model import linear_model, step
+from companion.control.observer import DisturbanceObserver
 from companion.state_feed import StateFeed
-from companion.tuning import Tuning
+from companion.control.tuning import Tuning
 
 
 def test_a_fresh_sample_is_passed_through_and_a_repeated_one_is_carried():

@@ -6,9 +6,9 @@ import numpy as np
 
 import pytest
 
-from companion.invariant import CACHE_ENV_VAR
-from companion.mpc import MpcController
-from companion.tuning import Tuning, TuningError, load_tuning, tuning_from_dict, tuning_to_dict
+from companion.control.invariant import CACHE_ENV_VAR
+from companion.control.mpc import MpcController
+from companion.control.tuning import Tuning, TuningError, load_tuning, tuning_from_dict, tuning_to_dict
 
 
 @pytest.fixture(autouse=True)

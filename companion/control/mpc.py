@@ -23,14 +23,14 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from companion.baselines import saturated_lqr
-from companion.controllers import (ControlOutput, check_step_inputs, first_move_bounds, limit_thrust_for_tilt,
+from companion.control.baselines import saturated_lqr
+from companion.control.controllers import (ControlOutput, check_step_inputs, first_move_bounds, limit_thrust_for_tilt,
                                    reference_rows)
-from companion.invariant import (Polytope, cached_maximal_invariant_set, closed_loop_constraints, lqr,
+from companion.control.invariant import (Polytope, cached_maximal_invariant_set, closed_loop_constraints, lqr,
                                  InvariantSetError)
-from companion.model import INPUT_SIZE as NU, STATE_SIZE as NX, latency_predictor, linear_model, predict_over_latency
-from companion.observer import DisturbanceObserver, TargetCalculator
-from companion.tuning import Tuning, TuningError, field_path
+from companion.control.model import INPUT_SIZE as NU, STATE_SIZE as NX, latency_predictor, linear_model, predict_over_latency
+from companion.control.observer import DisturbanceObserver, TargetCalculator
+from companion.control.tuning import Tuning, TuningError, field_path
 
 _SLACK_QUADRATIC = 1.0  # small quadratic weight on the slacks (per physical unit squared)
 SLACK_COST = 1000.0

@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 
-from companion.controllers import ControlOutput, check_step_inputs, clip_input
-from companion.invariant import lqr
-from companion.model import GRAVITY_MPS2, latency_predictor, linear_model, predict_over_latency
-from companion.tuning import Tuning, TuningError, field_path
+from companion.control.controllers import ControlOutput, check_step_inputs, clip_input
+from companion.control.invariant import lqr
+from companion.control.model import GRAVITY_MPS2, latency_predictor, linear_model, predict_over_latency
+from companion.control.tuning import Tuning, TuningError, field_path
 
 
 def saturated_lqr(k: np.ndarray, x: np.ndarray, x_s: np.ndarray, u_s: np.ndarray, u_prev: np.ndarray,

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.model import GRAVITY_MPS2
+from companion.control.model import GRAVITY_MPS2
 
 PROFILE_NAMES = ("default", "paper")
 TERMINAL_SET_MODES = ("hard", "soft", "none")

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.model import GRAVITY_MPS2
+from companion.control.model import GRAVITY_MPS2
 
 
 @dataclass(frozen=True)

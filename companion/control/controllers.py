@@ -13,8 +13,8 @@ from typing import Protocol
 
 import numpy as np
 
-from companion.model import INPUT_SIZE, STATE_SIZE
-from companion.tuning import Tuning
+from companion.control.model import INPUT_SIZE, STATE_SIZE
+from companion.control.tuning import Tuning
 
 CONTROLLER_NAMES = ("mpc", "mpc-offset-free", "lqr", "pid")
 
@@ -55,8 +55,8 @@ def make_controller(name: str, tuning: Tuning) -> Controller:
     Raises ValueError for an unknown name and TuningError for a tuning the controller cannot use
     (e.g. a terminal set that cannot be reached within the horizon).
     """
-    from companion.baselines import LqrController, PidController
-    from companion.mpc import MpcController
+    from companion.control.baselines import LqrController, PidController
+    from companion.control.mpc import MpcController
 
     if name == "mpc":
         return MpcController(tuning, offset_free=False)

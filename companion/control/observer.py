@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from companion.model import INPUT_SIZE, STATE_SIZE, LinearModel, linear_model
-from companion.tuning import Tuning
+from companion.control.model import INPUT_SIZE, STATE_SIZE, LinearModel, linear_model
+from companion.control.tuning import Tuning
 
 _AUG = STATE_SIZE + 3
 

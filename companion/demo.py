@@ -1,6 +1,6 @@
 """`companion demo`: the bundled plant in wind, the paper's mission, a live dashboard, a plot.
 
-Starts `sitl_plant` as a subprocess on free 127.0.0.1 ports (`companion.plant_process`), flies
+Starts `sitl_plant` as a subprocess on free 127.0.0.1 ports (`companion.link.plant_process`), flies
 the mission with `companion.flight.fly` exactly as `companion fly` would, lands, then writes the
 flight plot (`companion.plot.plot_flight`, with the plant's ground truth) and says where
 everything is.
@@ -66,7 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 async def _demo(args: argparse.Namespace, options, truth_path: Path):
-    from companion.plant_process import PlantError, PlantProcess
+    from companion.link.plant_process import PlantError, PlantProcess
 
     try:
         async with PlantProcess(scenario=args.scenario, speed_factor=args.speed_factor,

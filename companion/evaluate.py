@@ -435,7 +435,7 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
     the other cases fly in their wind from the plant's start.
     """
     from companion import flight as flight_mod
-    from companion.plant_process import PlantProcess
+    from companion.link.plant_process import PlantProcess
     from companion.control.tuning import load_tuning
 
     case = CASES[spec.case]
@@ -526,7 +526,7 @@ def run_flights(specs: Sequence[FlightSpec], log_dir: str | Path, *, jobs: int,
             if progress:
                 progress(len(results), len(specs), results[i])
     else:
-        from companion.plant_process import end_with_parent
+        from companion.link.plant_process import end_with_parent
 
         # a worker (and so its plant) ends with us: a killed evaluation leaves no flight behind
         with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),

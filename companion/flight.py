@@ -34,15 +34,15 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from companion.clock import Clock, WallClock
+from companion.link.clock import Clock, WallClock
 from companion.config import AppConfig
 from companion.flightlog import FlightLog, FlightLogRow
 from companion.mission import Mission, MissionReference, ramp_reference
-from companion.state_feed import StateFeed
+from companion.link.state_feed import StateFeed
 from companion.control.tuning import Tuning
-from companion.vehicle import (MAVSDK_LOG, FlightMode, LinkError, VehicleLink,
+from companion.link.vehicle import (MAVSDK_LOG, FlightMode, LinkError, VehicleLink,
                                attitude_message, mode_name, route_mavsdk_log)
-from companion.watchdog import Watchdog
+from companion.link.watchdog import Watchdog
 
 NAN3 = (math.nan, math.nan, math.nan)
 IDLE_THRUST_FRACTION = 0.2

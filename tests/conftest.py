@@ -78,7 +78,7 @@ async def fly_on_plant(tmp_path: Path, *, scenario: str = "calm", mission: str =
     """
     from companion.flight import FlightOptions, fly
     from companion.mission import load_mission
-    from companion.plant_process import PlantProcess
+    from companion.link.plant_process import PlantProcess
 
     config = config or fast_config()
     ui = ui or RecordingUI()

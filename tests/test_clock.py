@@ -4,7 +4,7 @@ import asyncio
 
 import pytest
 
-from companion.clock import VehicleClock, WallClock, make_clock
+from companion.link.clock import VehicleClock, WallClock, make_clock
 
 
 class ScriptedWall:

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from companion.plant_process import PlantProcess
+from companion.link.plant_process import PlantProcess
 from conftest import read_truth
 
 CASES = [

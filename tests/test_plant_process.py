@@ -8,7 +8,7 @@ import time
 
 CHILD = """
 import asyncio, os
-from companion.plant_process import PlantProcess
+from companion.link.plant_process import PlantProcess
 async def main():
     async with PlantProcess(scenario="calm", speed_factor=1.0, seed=0, log_path=None) as plant:
         print(plant._proc.pid, flush=True)

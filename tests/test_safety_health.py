@@ -14,7 +14,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from companion.plant_process import PlantProcess
+from companion.link.plant_process import PlantProcess
 from conftest import SPEED, read_truth
 
 SHORT_MISSION = """[mission]

@@ -3,8 +3,8 @@
 import threading
 import time
 
-from companion.clock import WallClock
-from companion.watchdog import Watchdog
+from companion.link.clock import WallClock
+from companion.link.watchdog import Watchdog
 
 
 class FastClock:

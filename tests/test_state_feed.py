@@ -1,10 +1,10 @@
-"""The state handed to the controller when telemetry starves (`companion.state_feed`)."""
+"""The state handed to the controller when telemetry starves (`companion.link.state_feed`)."""
 
 import numpy as np
 
 from companion.control.model import linear_model, step
 from companion.control.observer import DisturbanceObserver
-from companion.state_feed import StateFeed
+from companion.link.state_feed import StateFeed
 from companion.control.tuning import Tuning
 
 

@@ -36,7 +36,7 @@ from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, OffboardErr
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
-from companion.clock import Clock, VehicleClock, WallClock
+from companion.link.clock import Clock, VehicleClock, WallClock
 
 
 class LinkError(RuntimeError):

@@ -20,7 +20,7 @@ from __future__ import annotations
 import threading
 from typing import Callable
 
-from companion.clock import Clock, WallClock
+from companion.link.clock import Clock, WallClock
 
 
 class Watchdog:

@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from companion.control.controllers import make_controller
-from companion.mission import stage_means
+from companion.flight.mission import stage_means
 from companion.control.model import LinearModel, linear_model, step as model_step
 from companion.control.tuning import Tuning, TuningError, load_tuning
 
@@ -43,7 +43,7 @@ _RAMP_SPEED_MPS = 1.0
 
 def bench_reference(scenario: str, t_s: float, ts_s: float, rows: int) -> np.ndarray:
     """(rows, 6) reference preview at ``t_s`` over stages of ``ts_s``, averaged per stage as the
-    flight loop's (:func:`companion.mission.stage_means`): the paper's 1 m step on every axis,
+    flight loop's (:func:`companion.flight.mission.stage_means`): the paper's 1 m step on every axis,
     back and forth every 5 s (``step``), or the same corners joined by 1 m/s ramps (``ramp``)."""
     return stage_means(lambda times: _scenario_states(scenario, times), t_s, ts_s, rows)
 

@@ -74,9 +74,9 @@ def ui_kind(args: argparse.Namespace) -> str:
 def build_options(args: argparse.Namespace, connect_url: str | None, log_path: Path,
                   comments: tuple[tuple[str, str], ...] = ()):
     """FlightOptions from parsed arguments; raises ConfigError / MissionError before arming."""
-    from companion.config import load_config, with_overrides
-    from companion.flight import FlightOptions
-    from companion.mission import load_mission
+    from companion.flight.config import load_config, with_overrides
+    from companion.flight.runner import FlightOptions
+    from companion.flight.mission import load_mission
 
     config = with_overrides(load_config(args.config), controller=args.controller,
                             horizon_steps=args.horizon, rate_hz=args.rate_hz,
@@ -97,8 +97,8 @@ def default_log_path() -> Path:
 
 async def run_flight(options, ui_name: str, title: str):
     """fly() with the chosen UI and SIGINT/SIGTERM turned into an orderly abort."""
-    from companion.dashboard import make_ui
-    from companion.flight import fly
+    from companion.flight.dashboard import make_ui
+    from companion.flight.runner import fly
 
     loop = asyncio.get_running_loop()
     interrupt = asyncio.Event()
@@ -132,8 +132,8 @@ def print_summary(summary, out=None) -> None:
 
 
 def fly_main(argv: Sequence[str]) -> int:
-    from companion.config import ConfigError
-    from companion.mission import MissionError
+    from companion.flight.config import ConfigError
+    from companion.flight.mission import MissionError
 
     p = argparse.ArgumentParser(prog="companion fly", description=(
         "Take off, fly a mission with the chosen controller in PX4 offboard mode (attitude + "

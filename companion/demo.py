@@ -1,7 +1,7 @@
 """`companion demo`: the bundled plant in wind, the paper's mission, a live dashboard, a plot.
 
 Starts `sitl_plant` as a subprocess on free 127.0.0.1 ports (`companion.link.plant_process`), flies
-the mission with `companion.flight.fly` exactly as `companion fly` would, lands, then writes the
+the mission with `companion.flight.runner.fly` exactly as `companion fly` would, lands, then writes the
 flight plot (`companion.plot.plot_flight`, with the plant's ground truth) and says where
 everything is.
 Works without a terminal (plain status lines instead of the dashboard).
@@ -21,8 +21,8 @@ from companion.cli import add_flight_arguments, build_options, print_summary, ru
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from companion.config import ConfigError
-    from companion.mission import MissionError
+    from companion.flight.config import ConfigError
+    from companion.flight.mission import MissionError
 
     p = argparse.ArgumentParser(prog="companion demo", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="paper-constant",

@@ -1,7 +1,7 @@
 """`companion evaluate`: fly the paper's cases and harder wind over the real link, and report.
 
 Every flight is a real one: the bundled plant server as a subprocess (`PlantProcess`), MAVLink on
-127.0.0.1, MAVSDK, and `companion.flight.fly` — the same coroutine `companion fly` uses. Metrics
+127.0.0.1, MAVSDK, and `companion.flight.runner.fly` — the same coroutine `companion fly` uses. Metrics
 are measured on the **plant's ground-truth log**, with the companion's reference (from its flight
 log) held onto the plant's time base. Flights run in parallel worker processes (`--jobs`), each
 with its own plant and ports, the plant running `--speed-factor` times faster than real time while
@@ -112,7 +112,7 @@ hover (which would not fit the 10-minute budget of the default set)."""
 
 
 def _mission(name: str):
-    from companion.mission import Mission, Waypoint, load_mission
+    from companion.flight.mission import Mission, Waypoint, load_mission
     if name == "hover-20":
         return Mission(name="hover-20", source="companion.evaluate:hover-20", waypoints=(
             Waypoint(pos_ned_m=(0.0, 0.0, -2.0), yaw_deg=0.0, hold_s=HOVER_S, speed_mps=0.0),))
@@ -434,7 +434,7 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
     Paper cases start the plant calm and apply their wind at the step (see :class:`WindAtStep`);
     the other cases fly in their wind from the plant's start.
     """
-    from companion import flight as flight_mod
+    from companion.flight import runner as flight_mod
     from companion.link.plant_process import PlantProcess
     from companion.control.tuning import load_tuning
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.flightlog import REQUIRED_COLUMNS
+from companion.flight.flightlog import REQUIRED_COLUMNS
 
 __all__ = [
     "GROUND_TRUTH_COLUMNS",

@@ -300,7 +300,7 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
         f"{run.wall_s:.0f} s wall; 1-minute load average {run.load_average[0]:.1f} at the "
         f"start, {run.load_average[1]:.1f} at the end (2 cores).",
         "- Every flight: bundled plant server ⇄ MAVLink (UDP 127.0.0.1) ⇄ MAVSDK ⇄ "
-        "`companion.flight.fly`, control loop on the vehicle clock. Figures are measured on the "
+        "`companion.flight.runner.fly`, control loop on the vehicle clock. Figures are measured on the "
         "**plant's ground-truth log**.",
         "- Rows name the command that reproduces them (same seed → same figures within the "
         "tolerances of the last section).",

@@ -26,7 +26,7 @@ def fast_config(**sections: dict[str, Any]):
     import tomllib
     from importlib import resources
 
-    from companion.config import config_from_dict
+    from companion.flight.config import config_from_dict
 
     doc = tomllib.loads((resources.files("companion") / "configs" / "default.toml").read_text())
     overrides: dict[str, dict[str, Any]] = {
@@ -76,8 +76,8 @@ async def fly_on_plant(tmp_path: Path, *, scenario: str = "calm", mission: str =
 
     Returns (summary, plant, side_result); the plant's ground truth is `plant.log_path`.
     """
-    from companion.flight import FlightOptions, fly
-    from companion.mission import load_mission
+    from companion.flight.runner import FlightOptions, fly
+    from companion.flight.mission import load_mission
     from companion.link.plant_process import PlantProcess
 
     config = config or fast_config()

@@ -2,7 +2,7 @@
 
 import pytest
 
-from companion.config import ConfigError, load_config, with_overrides
+from companion.flight.config import ConfigError, load_config, with_overrides
 
 
 def test_bundled_default_config():

@@ -1,7 +1,7 @@
 """`companion evaluate` end to end on a reduced set, over the real link.
 
 Real plant server subprocesses, real UDP on 127.0.0.1 (free ports), real MAVSDK, the real
-`companion.flight.fly`: the paper's constant wind, plain vs offset-free MPC, plus a repeat of the
+`companion.flight.runner.fly`: the paper's constant wind, plain vs offset-free MPC, plus a repeat of the
 offset-free flight with the same seed. The claims of issue 6 are asserted on the figures the
 command writes (the breeze and Dryden claims need the longer hovers: the default set).
 """

@@ -6,8 +6,8 @@ import math
 
 from rich.console import Console
 
-from companion.dashboard import JsonUI, PlainUI, render
-from companion.flight import FlightStatus
+from companion.flight.dashboard import JsonUI, PlainUI, render
+from companion.flight.runner import FlightStatus
 
 
 def _status(**kw):

@@ -2,7 +2,7 @@
 
 import math
 
-from companion.flightlog import FLIGHT_LOG_COLUMNS, FlightLog, FlightLogRow
+from companion.flight.flightlog import FLIGHT_LOG_COLUMNS, FlightLog, FlightLogRow
 from companion.logs import FLIGHT_LOG_COLUMNS as READER_COLUMNS, read_flight_log
 
 

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.mission import (MissionError, MissionReference, bundled_missions, load_mission,
+from companion.flight.mission import (MissionError, MissionReference, bundled_missions, load_mission,
                                ned_from_global, ramp_reference)
 
 

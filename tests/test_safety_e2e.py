@@ -6,9 +6,9 @@ import time
 
 import numpy as np
 
-from companion.flight import FlightOptions, fly
+from companion.flight.runner import FlightOptions, fly
 from companion.logs import read_flight_log
-from companion.mission import load_mission
+from companion.flight.mission import load_mission
 from companion.link.plant_process import PlantProcess
 from conftest import (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND, SPEED, GroundStation, RecordingUI,
                       UdpSniffer, fast_config, fly_on_plant, modes_after, read_truth)

@@ -1,6 +1,6 @@
 """What a flight shows while it flies: a rich live dashboard, plain lines, or JSON lines.
 
-All three implement `companion.flight.FlightUI` (`update(status)`, `event(text)`); `update` only
+All three implement `companion.flight.runner.FlightUI` (`update(status)`, `event(text)`); `update` only
 stores the latest `FlightStatus`, so the control loop never waits for the terminal.
 
 - `Dashboard`: rich Live panel (position vs reference, velocity, setpoints, wind estimate,
@@ -24,7 +24,7 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-from companion.flight import FlightStatus
+from companion.flight.runner import FlightStatus
 
 
 def _f(value: float, fmt: str = "+.2f") -> str:

@@ -35,9 +35,9 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from companion.link.clock import Clock, WallClock
-from companion.config import AppConfig
-from companion.flightlog import FlightLog, FlightLogRow
-from companion.mission import Mission, MissionReference, ramp_reference
+from companion.flight.config import AppConfig
+from companion.flight.flightlog import FlightLog, FlightLogRow
+from companion.flight.mission import Mission, MissionReference, ramp_reference
 from companion.link.state_feed import StateFeed
 from companion.control.tuning import Tuning
 from companion.link.vehicle import (MAVSDK_LOG, FlightMode, LinkError, VehicleLink,

@@ -18,9 +18,9 @@ from typing import Sequence
 SUBCOMMANDS = {
     "fly": ("companion.cli", "fly_main", "fly a mission on a PX4 vehicle (SITL, real, or the bundled plant)"),
     "demo": ("companion.demo", "main", "start the bundled plant in wind, fly the paper mission, plot it"),
-    "plot": ("companion.plot", "main", "plot a flight log (PNG) and print step-response figures"),
-    "evaluate": ("companion.evaluate", "main", "fly controllers x wind scenarios and compare"),
-    "bench": ("companion.bench", "main", "controller solve-time benchmark"),
+    "plot": ("companion.evaluation.plot", "main", "plot a flight log (PNG) and print step-response figures"),
+    "evaluate": ("companion.evaluation.evaluate", "main", "fly controllers x wind scenarios and compare"),
+    "bench": ("companion.evaluation.bench", "main", "controller solve-time benchmark"),
 }
 
 

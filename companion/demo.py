@@ -2,7 +2,7 @@
 
 Starts `sitl_plant` as a subprocess on free 127.0.0.1 ports (`companion.link.plant_process`), flies
 the mission with `companion.flight.runner.fly` exactly as `companion fly` would, lands, then writes the
-flight plot (`companion.plot.plot_flight`, with the plant's ground truth) and says where
+flight plot (`companion.evaluation.plot.plot_flight`, with the plant's ground truth) and says where
 everything is.
 Works without a terminal (plain status lines instead of the dashboard).
 """
@@ -56,11 +56,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"summary: {summary_path}")
     png = args.out / "flight.png"
     try:
-        from companion.plot import plot_flight
+        from companion.evaluation.plot import plot_flight
         plot_flight(log_path, png, truth_path=truth_path)
         print(f"plot: {png}")
     except ImportError as e:
-        print(f"plot skipped: companion.plot unavailable ({e})")
+        print(f"plot skipped: companion.evaluation.plot unavailable ({e})")
     print(f"plant ground truth: {truth_path}")
     return 0 if summary.outcome == "landed" else 1
 

@@ -110,7 +110,7 @@ async def fly_on_plant(tmp_path: Path, *, scenario: str = "calm", mission: str =
 
 
 def read_truth(path: Path):
-    from companion.logs import read_ground_truth
+    from companion.evaluation.logs import read_ground_truth
     return read_ground_truth(path)
 
 

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from companion.bench import paper_wind_force_n
+from companion.evaluation.bench import paper_wind_force_n
 from companion.control.controllers import make_controller
 from companion.control.invariant import CACHE_ENV_VAR
 from companion.control.model import continuous_matrices, linear_model, step

@@ -12,8 +12,8 @@ import re
 
 import pytest
 
-from companion import evaluate, plot
-from companion.report import CHECK_TOLERANCE
+from companion.evaluation import evaluate, plot
+from companion.evaluation.report import CHECK_TOLERANCE
 
 SPEED_FACTOR = evaluate.DEFAULT_SPEED_FACTOR  # the faithful speed of docs/evaluation.md
 CASES = "paper-constant"

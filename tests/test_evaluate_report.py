@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from companion import evaluate, report
-from companion.evaluate import FlightResult, FlightSpec
+from companion.evaluation import evaluate, report
+from companion.evaluation.evaluate import FlightResult, FlightSpec
 from test_logs_synthetic import write_flight_log, write_ground_truth
 
 # Steady-state offsets (north, east, down) each controller is given in the synthetic flights.

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from companion.logs import read_flight_log
+from companion.evaluation.logs import read_flight_log
 from conftest import SPEED, fast_config, fly_on_plant, read_truth, takeoff_point
 
 # (scenario, controller, plant speed factor, bound on the mean |error| per axis over the last

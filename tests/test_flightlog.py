@@ -3,7 +3,7 @@
 import math
 
 from companion.flight.flightlog import FLIGHT_LOG_COLUMNS, FlightLog, FlightLogRow
-from companion.logs import FLIGHT_LOG_COLUMNS as READER_COLUMNS, read_flight_log
+from companion.evaluation.logs import FLIGHT_LOG_COLUMNS as READER_COLUMNS, read_flight_log
 
 
 def _row(t, phase="mission", status="optimal"):

@@ -1,12 +1,12 @@
-"""companion.logs: the ground-truth and flight-log readers, their errors, and aligning a flight with ground truth."""
+"""companion.evaluation.logs: the ground-truth and flight-log readers, their errors, and aligning a flight with ground truth."""
 
 import math
 
 import numpy as np
 import pytest
 
-from companion import logs
-from companion.metrics import flight_metrics
+from companion.evaluation import logs
+from companion.evaluation.metrics import flight_metrics
 from test_logs_synthetic import (T_STEP_S, TARGET_NED_M, write_flight_log,
                                  write_ground_truth)
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.logs import FLIGHT_LOG_COLUMNS, GROUND_TRUTH_COLUMNS
+from companion.evaluation.logs import FLIGHT_LOG_COLUMNS, GROUND_TRUTH_COLUMNS
 
 T_TAKEOFF_S = 1.0
 T_MISSION_S = 4.0

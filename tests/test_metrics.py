@@ -1,11 +1,11 @@
-"""companion.metrics on synthetic signals whose answers are known in closed form."""
+"""companion.evaluation.metrics on synthetic signals whose answers are known in closed form."""
 
 import math
 
 import numpy as np
 import pytest
 
-from companion import metrics as m
+from companion.evaluation import metrics as m
 
 
 def first_order(tau_s: float, t_end_s: float = 10.0, dt_s: float = 1e-3):

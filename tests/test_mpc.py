@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import solve_discrete_are
 
-from companion.bench import DelayedPlant
+from companion.evaluation.bench import DelayedPlant
 from companion.control.controllers import limit_thrust_for_tilt, make_controller
 from companion.control.invariant import CACHE_ENV_VAR
 from companion.control.model import linear_model

@@ -6,8 +6,8 @@ import re
 import matplotlib.image
 import pytest
 
-from companion import plot
-from companion.logs import read_flight_log, read_ground_truth
+from companion.evaluation import plot
+from companion.evaluation.logs import read_flight_log, read_ground_truth
 from test_logs_synthetic import write_flight_log, write_ground_truth
 
 TAU_S = 0.3

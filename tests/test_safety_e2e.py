@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from companion.flight.runner import FlightOptions, fly
-from companion.logs import read_flight_log
+from companion.evaluation.logs import read_flight_log
 from companion.flight.mission import load_mission
 from companion.link.plant_process import PlantProcess
 from conftest import (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND, SPEED, GroundStation, RecordingUI,

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from companion.logs import read_flight_log
+from companion.evaluation.logs import read_flight_log
 from companion.link.plant_process import PlantProcess
 from conftest import SPEED, modes_after, read_truth
 

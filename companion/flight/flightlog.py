@@ -4,7 +4,7 @@ Format: docs/companion.md#the-flight-log.
 
 Layout: `#` comment lines (units and frames, controller, config, vehicle, connect URL), one
 header row, then rows. Text fields never contain commas (they are replaced by `;`). Booleans are
-written 0/1. `companion.logs.read_flight_log` reads it back.
+written 0/1. `companion.evaluation.logs.read_flight_log` reads it back.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The evaluation's report: aggregates, claims, `results.md`, `results.json` and the figures.
 
 Pure apart from writing the files: everything is computed from an :class:`EvaluationRun` (the
-flights' :class:`companion.evaluate.FlightResult` records), so a report can be regenerated, and
+flights' :class:`companion.evaluation.evaluate.FlightResult` records), so a report can be regenerated, and
 tested, without flying.
 
 Definitions used in the tables (docs/evaluation.md explains them):
@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from companion.evaluate import FlightResult
+    from companion.evaluation.evaluate import FlightResult
 
 __all__ = [
     "EvaluationRun",
@@ -160,7 +160,7 @@ def offset_claim(agg, cases: Sequence[str] = ("paper-constant", "breeze-hover"))
                  for a in "ned"]
         expected = float("nan")
         if all(math.isfinite(f) for f in force) and any(f != 0.0 for f in force):
-            from companion.evaluate import CASES, expected_plain_offset_m
+            from companion.evaluation.evaluate import CASES, expected_plain_offset_m
             expected = expected_plain_offset_m(CASES[case].profile, force)
         rows.append({"case": case, "ss_error_3d_m": ss,
                      "expected_plain_offset_m": expected,
@@ -285,7 +285,7 @@ def _case_command(run: EvaluationRun, case: str, controllers: Sequence[str]) -> 
 
 def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
     """The whole results.md."""
-    from companion.evaluate import CASES
+    from companion.evaluation.evaluate import CASES
     agg = aggregate(run)
     main = _main_results(run)
     failed = [r for r in run.results if not r.ok or r.outcome != "landed"]
@@ -643,9 +643,9 @@ def evaluation_figures(run: EvaluationRun, fig_dir: str | Path) -> list[Path]:
 
     Drawn from the first seed's main flights; needs their logs on disk.
     """
-    from companion.evaluate import CASES
-    from companion.logs import read_flight_log, read_ground_truth
-    from companion.plot import cases_figure, controllers_figure, save_figure
+    from companion.evaluation.evaluate import CASES
+    from companion.evaluation.logs import read_flight_log, read_ground_truth
+    from companion.evaluation.plot import cases_figure, controllers_figure, save_figure
 
     fig_dir = Path(fig_dir)
     first = run.seeds[0]

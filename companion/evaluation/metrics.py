@@ -555,7 +555,7 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
                    ss_window_s: float = 1.0, transient_s: float = 3.0,
                    tilt_limit_rad: float = float(np.radians(30.0)),
                    velocity_limit_mps: float = 2.0) -> FlightMetrics:
-    """Figures of a whole flight from aligned arrays (e.g. a :class:`companion.logs.FlightTrace`).
+    """Figures of a whole flight from aligned arrays (e.g. a :class:`companion.evaluation.logs.FlightTrace`).
 
     Step figures cover every mission segment whose reference steps by at least ``min_step_m``
     on an axis (not those where it moves along a path); the steady-state error is the mean over the last ``ss_window_s`` (at most half the

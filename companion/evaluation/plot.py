@@ -21,9 +21,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from companion.logs import (FlightTrace, LogFormatError, LogTable, flight_trace,
+from companion.evaluation.logs import (FlightTrace, LogFormatError, LogTable, flight_trace,
                             read_flight_log, read_ground_truth)
-from companion.metrics import AXES, FlightMetrics, flight_metrics
+from companion.evaluation.metrics import AXES, FlightMetrics, flight_metrics
 
 __all__ = [
     "POSITION_PANELS",
@@ -52,7 +52,7 @@ _UP = np.array([1.0, 1.0, -1.0])  # NED -> north, east, up
 def trace_metrics(trace: FlightTrace, *, settling_band: str = "2%",
                   tilt_limit_deg: float = 30.0, velocity_limit_mps: float = 2.0
                   ) -> FlightMetrics:
-    """:func:`companion.metrics.flight_metrics` of a trace."""
+    """:func:`companion.evaluation.metrics.flight_metrics` of a trace."""
     return flight_metrics(trace.t_s, trace.pos_ned_m, trace.vel_ned_mps, trace.roll_rad,
                           trace.pitch_rad, trace.ref_ned_m, trace.phase, trace.waypoint_index,
                           source=trace.source, settling_band=settling_band,
@@ -156,7 +156,7 @@ def plot_flight(log_path: str | Path, png_path: str | Path, *,
                 truth_path: str | Path | None = None) -> Path:
     """Plot a companion flight log (with the plant's ground truth if given) to ``png_path``.
 
-    Raises :class:`companion.logs.LogFormatError` on a malformed log. Returns the PNG path.
+    Raises :class:`companion.evaluation.logs.LogFormatError` on a malformed log. Returns the PNG path.
     """
     flight = read_flight_log(log_path)
     truth = read_ground_truth(truth_path) if truth_path is not None else None

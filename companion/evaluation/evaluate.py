@@ -114,7 +114,7 @@ hover (which would not fit the 10-minute budget of the default set)."""
 def _mission(name: str):
     from companion.flight.mission import Mission, Waypoint, load_mission
     if name == "hover-20":
-        return Mission(name="hover-20", source="companion.evaluate:hover-20", waypoints=(
+        return Mission(name="hover-20", source="companion.evaluation.evaluate:hover-20", waypoints=(
             Waypoint(pos_ned_m=(0.0, 0.0, -2.0), yaw_deg=0.0, hold_s=HOVER_S, speed_mps=0.0),))
     return load_mission(name)
 
@@ -193,7 +193,7 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
     - link: sp_interval_ms_p50/p99, sp_jitter_ms (std of the inter-arrival time),
       sp_gap_ms_max, sp_rejected, failsafe (0/1).
     """
-    from companion.logs import flight_trace, read_flight_log, read_ground_truth
+    from companion.evaluation.logs import flight_trace, read_flight_log, read_ground_truth
 
     flight = read_flight_log(flight_log)
     truth = read_ground_truth(truth_log)
@@ -209,8 +209,8 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
 
 def _tracking_figures(trace, tilt_limit_deg: float, velocity_limit_mps: float
                       ) -> dict[str, float]:
-    from companion.metrics import AXES
-    from companion.plot import trace_metrics
+    from companion.evaluation.metrics import AXES
+    from companion.evaluation.plot import trace_metrics
 
     out: dict[str, float] = {}
     for band, key in (("2%", "settling_2pct_s"), ("5cm", "settling_5cm_s")):
@@ -237,7 +237,7 @@ def _tracking_figures(trace, tilt_limit_deg: float, velocity_limit_mps: float
 
 
 def _attitude_figures(trace, truth) -> dict[str, float]:
-    from companion import metrics as m
+    from companion.evaluation import metrics as m
 
     nan = float("nan")
     out: dict[str, float] = {}
@@ -277,7 +277,7 @@ def _input_figures(flight, window_s: float = 1.0) -> dict[str, float]:
 
 
 def _loop_figures(flight) -> dict[str, float]:
-    from companion import metrics as m
+    from companion.evaluation import metrics as m
 
     out: dict[str, float] = {}
     controlled = np.isin(flight["phase"], list(m.CONTROLLED_PHASES))
@@ -305,7 +305,7 @@ def _loop_figures(flight) -> dict[str, float]:
 
 
 def _link_figures(truth) -> dict[str, float]:
-    from companion import metrics as m
+    from companion.evaluation import metrics as m
 
     offboard = truth["mode"] == "OFFBOARD"
     jitter = m.interarrival_jitter(truth["sp_rx_t_s"][offboard])
@@ -658,7 +658,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         results = run_flights(specs, log_dir, jobs=args.jobs, retries=args.retries,
                               progress=progress)
         wall_s = time.monotonic() - t0
-        from companion.report import EvaluationRun, write_outputs
+        from companion.evaluation.report import EvaluationRun, write_outputs
         run = EvaluationRun(command=command, speed_factor=args.speed_factor, jobs=args.jobs,
                             seeds=seeds, cases=cases, controllers=controllers,
                             wall_s=wall_s, results=results,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from companion.evaluation.bench import paper_wind_force_n
-from companion.control.controllers import make_controller
+from companion.control.factory import make_controller
 from companion.control.invariant import CACHE_ENV_VAR
 from companion.control.model import continuous_matrices, linear_model, step
 from companion.control.tuning import Tuning, load_tuning

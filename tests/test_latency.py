@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from companion.control.controllers import make_controller
+from companion.control.factory import make_controller
 from companion.control.invariant import CACHE_ENV_VAR
 from companion.control.model import continuous_matrices, linear_model
 from companion.control.mpc import MpcController

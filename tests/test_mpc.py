@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 from scipy.linalg import solve_discrete_are
 
 from companion.evaluation.bench import DelayedPlant
-from companion.control.controllers import limit_thrust_for_tilt, make_controller
+from companion.control.factory import make_controller
+from companion.control.interface import limit_thrust_for_tilt
 from companion.control.invariant import CACHE_ENV_VAR
 from companion.control.model import linear_model
 from companion.control.mpc import MpcController

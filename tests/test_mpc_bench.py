@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 
 from companion.evaluation.bench import TIGHT_EPS, DelayedPlant, first_move_accuracy, fly_closed_loop
-from companion.control.controllers import make_controller
+from companion.control.factory import make_controller
 from companion.control.model import linear_model, step
 from companion.control.tuning import Tuning
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from companion.control.controllers import ControlOutput, check_step_inputs, clip_input
+from companion.control.interface import ControlOutput, check_step_inputs, clip_input
 from companion.control.invariant import lqr
 from companion.control.model import GRAVITY_MPS2, latency_predictor, linear_model, predict_over_latency
 from companion.control.tuning import Tuning, TuningError, field_path

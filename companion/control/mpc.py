@@ -24,7 +24,7 @@ import osqp
 import scipy.sparse as sp
 
 from companion.control.baselines import saturated_lqr
-from companion.control.controllers import (ControlOutput, check_step_inputs, first_move_bounds, limit_thrust_for_tilt,
+from companion.control.interface import (ControlOutput, check_step_inputs, first_move_bounds, limit_thrust_for_tilt,
                                    reference_rows)
 from companion.control.invariant import (Polytope, cached_maximal_invariant_set, closed_loop_constraints, lqr,
                                  InvariantSetError)

@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from companion.control.controllers import make_controller
+from companion.control.factory import make_controller
 from companion.flight.mission import stage_means
 from companion.control.model import LinearModel, linear_model, step as model_step
 from companion.control.tuning import Tuning, TuningError, load_tuning

@@ -19,9 +19,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from companion.control.factory import CONTROLLER_NAMES
 from companion.control.tuning import Tuning, TuningError, load_tuning, tuning_from_dict
 
-CONTROLLER_NAMES = ("mpc", "mpc-offset-free", "lqr", "pid")
 CLOCK_KINDS = ("vehicle", "wall")
 ABORT_ACTIONS = ("hold", "land")
 

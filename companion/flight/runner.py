@@ -160,7 +160,7 @@ class _Flight:
 
     def __init__(self, options: FlightOptions, link: VehicleLink, clock: Clock,
                  ui: FlightUI | None, interrupt: asyncio.Event | None) -> None:
-        from companion.control.controllers import make_controller
+        from companion.control.factory import make_controller
         from companion.control.setpoint import attitude_setpoint
 
         self.o = options

@@ -1,4 +1,4 @@
-"""The controller interface shared by the MPC and the baselines, and a factory.
+"""The controller interface shared by the MPC and the baselines, and the input limits they share.
 
 Every controller maps ``(x, reference, u_prev)`` to a :class:`ControlOutput` whose ``u`` is
 always finite and inside the input bounds of the tuning. ``step`` is called once per
@@ -15,9 +15,6 @@ import numpy as np
 
 from companion.control.model import INPUT_SIZE, STATE_SIZE
 from companion.control.tuning import Tuning
-
-CONTROLLER_NAMES = ("mpc", "mpc-offset-free", "lqr", "pid")
-
 
 @dataclass(frozen=True)
 class ControlOutput:
@@ -47,26 +44,6 @@ class Controller(Protocol):
     def reset(self) -> None:
         """Forget all internal state (integrators, estimates, warm start)."""
         ...
-
-
-def make_controller(name: str, tuning: Tuning) -> Controller:
-    """``"mpc"`` | ``"mpc-offset-free"`` | ``"lqr"`` | ``"pid"`` built from ``tuning``.
-
-    Raises ValueError for an unknown name and TuningError for a tuning the controller cannot use
-    (e.g. a terminal set that cannot be reached within the horizon).
-    """
-    from companion.control.baselines import LqrController, PidController
-    from companion.control.mpc import MpcController
-
-    if name == "mpc":
-        return MpcController(tuning, offset_free=False)
-    if name == "mpc-offset-free":
-        return MpcController(tuning, offset_free=True)
-    if name == "lqr":
-        return LqrController(tuning)
-    if name == "pid":
-        return PidController(tuning)
-    raise ValueError(f"unknown controller {name!r} (expected one of {', '.join(CONTROLLER_NAMES)})")
 
 
 def check_step_inputs(x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,27 @@
+"""Controllers by name: the one place that knows every controller class."""
+
+from __future__ import annotations
+
+from companion.control.baselines import LqrController, PidController
+from companion.control.interface import Controller
+from companion.control.mpc import MpcController
+from companion.control.tuning import Tuning
+
+CONTROLLER_NAMES = ("mpc", "mpc-offset-free", "lqr", "pid")
+
+
+def make_controller(name: str, tuning: Tuning) -> Controller:
+    """``"mpc"`` | ``"mpc-offset-free"`` | ``"lqr"`` | ``"pid"`` built from ``tuning``.
+
+    Raises ValueError for an unknown name and TuningError for a tuning the controller cannot use
+    (e.g. a terminal set that cannot be reached within the horizon).
+    """
+    if name == "mpc":
+        return MpcController(tuning, offset_free=False)
+    if name == "mpc-offset-free":
+        return MpcController(tuning, offset_free=True)
+    if name == "lqr":
+        return LqrController(tuning)
+    if name == "pid":
+        return PidController(tuning)
+    raise ValueError(f"unknown controller {name!r} (expected one of {', '.join(CONTROLLER_NAMES)})")

@@ -25,11 +25,14 @@ import time
 import traceback
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+
+from companion.evaluation.cases import (CASES, CONTROLLERS, HOVER_S, Case, FlightResult, FlightSpec,
+                                       case_mission)
 
 __all__ = [
     "Case",
@@ -46,9 +49,6 @@ __all__ = [
     "main",
 ]
 
-CONTROLLERS = ("mpc", "mpc-offset-free", "lqr", "pid")
-"""Controllers compared, in report order (pid = PX4-style cascaded position controller)."""
-
 DEFAULT_SPEED_FACTOR = 2.0
 """Plant speed factor of the default run (see docs/evaluation.md for why it is faithful)."""
 DEFAULT_JOBS = 2
@@ -64,107 +64,6 @@ DEGRADED_LATE_SHARE = 0.05
 periods: a sustained starvation (seen: 9 % of the periods at 150-370 ms for a 100 ms loop, the
 telemetry 80 ms old, the hold RMS 51 cm where the same flight otherwise holds 2 cm) that no
 single period shows."""
-
-
-@dataclass(frozen=True)
-class Case:
-    """One evaluation case: a wind scenario, a mission and a tuning profile."""
-
-    name: str
-    scenario: str
-    """Plant scenario (sitl_plant/scenarios/<name>.toml)."""
-    mission: str
-    """Bundled mission name (companion/missions) or "hover-20" (defined here)."""
-    profile: str
-    """Tuning profile (companion/profiles/<name>.toml)."""
-    paper: bool
-    """Compared with the paper's reported figures."""
-    kind: str
-    """"step" (the paper's step), "hover" (disturbance rejection) or "waypoints"."""
-    description: str
-
-
-CASES: dict[str, Case] = {c.name: c for c in (
-    Case("paper-constant", "paper-constant", "paper", "paper", True, "step",
-         "the paper's steady wind: 0.1 N force on north, east and up"),
-    Case("paper-gust", "paper-gust", "paper", "paper", True, "step",
-         "the paper's gust: 0.5 N square wave on north, east and up, 2.5–3.0 s"),
-    Case("paper-gaussian", "paper-gaussian", "paper", "paper", True, "step",
-         "the paper's erratic wind: zero-mean Gaussian force, σ = 0.1 N per axis"),
-    Case("breeze-hover", "breeze", "hover-20", "default", False, "hover",
-         "steady 3 m/s breeze through drag; 20 s hover"),
-    Case("breeze-waypoints", "breeze", "square", "default", False, "waypoints",
-         "steady 3 m/s breeze through drag; 4 m square at 1 m/s"),
-    Case("dryden-light-hover", "dryden-light", "hover-20", "default", False, "hover",
-         "Dryden light turbulence with mean wind; 20 s hover"),
-    Case("dryden-light-waypoints", "dryden-light", "square", "default", False, "waypoints",
-         "Dryden light turbulence with mean wind; 4 m square at 1 m/s"),
-    Case("dryden-moderate-hover", "dryden-moderate", "hover-20", "default", False, "hover",
-         "Dryden moderate turbulence with mean wind; 20 s hover"),
-    Case("dryden-moderate-waypoints", "dryden-moderate", "square", "default", False,
-         "waypoints", "Dryden moderate turbulence with mean wind; 4 m square at 1 m/s"),
-)}
-"""The default set, in report order."""
-
-HOVER_S = 20.0
-"""Hold of the evaluation's hover: four times the paper's 5 s, a third of the bundled 60 s
-hover (which would not fit the 10-minute budget of the default set)."""
-
-
-def _mission(name: str):
-    from companion.flight.mission import Mission, Waypoint, load_mission
-    if name == "hover-20":
-        return Mission(name="hover-20", source="companion.evaluation.evaluate:hover-20", waypoints=(
-            Waypoint(pos_ned_m=(0.0, 0.0, -2.0), yaw_deg=0.0, hold_s=HOVER_S, speed_mps=0.0),))
-    return load_mission(name)
-
-
-@dataclass(frozen=True)
-class FlightSpec:
-    """One flight to fly: everything that decides its outcome."""
-
-    case: str
-    controller: str
-    seed: int
-    speed_factor: float
-    purpose: str = "main"
-    """"main", "repeat" (same flight again: reproducibility) or "speed-1" (faithfulness)."""
-
-    @property
-    def run_id(self) -> str:
-        suffix = "" if self.purpose == "main" else f"--{self.purpose}"
-        return f"{self.case}--{self.controller}--seed{self.seed}{suffix}"
-
-    def command(self) -> str:
-        """The command that flies (and reports) this flight alone."""
-        return (f"companion evaluate --case {self.case} --controller {self.controller} "
-                f"--seed {self.seed} --speed-factor {self.speed_factor:g}")
-
-
-@dataclass
-class FlightResult:
-    """What one flight gave: its outcome, the figures measured, where its logs are."""
-
-    spec: FlightSpec
-    outcome: str
-    """FlightSummary.outcome ("landed", "aborted: ...") or "error: ..." if it never flew."""
-    wall_s: float
-    metrics: dict[str, float] = field(default_factory=dict)
-    """Flat figures (see :func:`measure`); empty if the flight did not produce logs."""
-    flight_log: str = ""
-    truth_log: str = ""
-    summary: dict = field(default_factory=dict)
-    """The companion's own FlightSummary, as a dict (loop statistics, events)."""
-
-    @property
-    def ok(self) -> bool:
-        return bool(self.metrics) and not self.outcome.startswith("error")
-
-    def to_json(self) -> dict:
-        d = asdict(self)
-        d["spec"] = asdict(self.spec)
-        d["run_id"] = self.spec.run_id
-        return d
 
 
 # --------------------------------------------------------------------------------------------
@@ -324,24 +223,6 @@ def mission_final_truth_rows(trace, truth, window_s: float = 1.0) -> np.ndarray:
     return mission & (trace.t_s >= end - window_s)
 
 
-def expected_plain_offset_m(profile: str, force_ned_n: Sequence[float]) -> float:
-    """3-D steady offset of a controller without integral action (the MPC near its goal is the
-    LQR u = −K (x − r)) under a constant force: at equilibrium B_c u = −F/m and the position
-    error is −K_pos⁻¹ u (as tests/test_closed_loop.py derives). NaN if it cannot be computed."""
-    try:
-        from companion.control.invariant import lqr
-        from companion.control.model import continuous_matrices, linear_model
-        from companion.control.tuning import load_tuning
-        t = load_tuning(profile)
-        model = linear_model(t.mass_kg, t.ts_s, t.discretisation)  # type: ignore[arg-type]
-        k = lqr(model.a, model.b, t.q, t.r).k
-        bc = continuous_matrices(t.mass_kg)[1][3:]
-        u_eq = np.linalg.solve(bc, -np.asarray(force_ned_n, float) / t.mass_kg)
-        return float(np.linalg.norm(np.linalg.solve(k[:, :3], u_eq)))
-    except Exception:  # a control-core API change must not stop a report
-        return float("nan")
-
-
 # --------------------------------------------------------------------------------------------
 # Flying
 
@@ -448,7 +329,7 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
         ui = WindAtStep(gcs, case.scenario) if at_step else None
         try:
             options = flight_mod.FlightOptions(
-                connect_url=plant.connect_url, mission=_mission(case.mission),
+                connect_url=plant.connect_url, mission=case_mission(case.mission),
                 controller=spec.controller, tuning=tuning, log_path=flight_log,
                 clock="vehicle", comments=(("scenario", case.scenario), ("seed", str(spec.seed)),
                                            ("case", case.name)))

@@ -23,12 +23,10 @@ import subprocess
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from companion.evaluation.evaluate import FlightResult
+from companion.evaluation.cases import CASES, FlightResult, expected_plain_offset_m
 
 __all__ = [
     "EvaluationRun",
@@ -160,7 +158,6 @@ def offset_claim(agg, cases: Sequence[str] = ("paper-constant", "breeze-hover"))
                  for a in "ned"]
         expected = float("nan")
         if all(math.isfinite(f) for f in force) and any(f != 0.0 for f in force):
-            from companion.evaluation.evaluate import CASES, expected_plain_offset_m
             expected = expected_plain_offset_m(CASES[case].profile, force)
         rows.append({"case": case, "ss_error_3d_m": ss,
                      "expected_plain_offset_m": expected,
@@ -285,7 +282,6 @@ def _case_command(run: EvaluationRun, case: str, controllers: Sequence[str]) -> 
 
 def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
     """The whole results.md."""
-    from companion.evaluation.evaluate import CASES
     agg = aggregate(run)
     main = _main_results(run)
     failed = [r for r in run.results if not r.ok or r.outcome != "landed"]
@@ -643,7 +639,6 @@ def evaluation_figures(run: EvaluationRun, fig_dir: str | Path) -> list[Path]:
 
     Drawn from the first seed's main flights; needs their logs on disk.
     """
-    from companion.evaluation.evaluate import CASES
     from companion.evaluation.logs import read_flight_log, read_ground_truth
     from companion.evaluation.plot import cases_figure, controllers_figure, save_figure
 

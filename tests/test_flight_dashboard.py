@@ -7,7 +7,7 @@ import math
 from rich.console import Console
 
 from companion.flight.dashboard import JsonUI, PlainUI, render
-from companion.flight.runner import FlightStatus
+from companion.flight.loop_record import FlightStatus
 
 
 def _status(**kw):

@@ -24,7 +24,7 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-from companion.flight.runner import FlightStatus
+from companion.flight.loop_record import FlightStatus
 
 
 def _f(value: float, fmt: str = "+.2f") -> str:

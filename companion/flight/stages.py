@@ -1,0 +1,387 @@
+"""The stage machine of one flight: stages, the transitions between them, and the safety rules.
+
+Pure: it sees the vehicle only through an :class:`Observation` per control step and answers with
+:class:`Action` values for the runner (``runner.py``) to carry out on the link. No MAVSDK, no
+clock, no I/O, so every transition can be tested by handing it observations.
+
+    preflight → warmup → engage → climb → mission → descend → px4-land → disarm → done
+                  (abort)  hold → px4-land | yielded ;  lost → yielded | done
+
+``phase`` is the coarse label the log and the UI show: takeoff, mission, land, hold, abort, done.
+Times are flight-clock seconds; positions NED, m.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.flight.config import AppConfig
+from companion.flight.mission import Mission, MissionReference, ramp_reference
+
+CONTROLLING_STAGES = ("warmup", "engage", "climb", "mission", "descend")
+"""Stages in which the companion streams setpoints."""
+OFFBOARD_STAGES = ("climb", "mission", "descend")
+"""Stages flown in OFFBOARD: a mode change by someone else, or the geofence, ends them."""
+OFFBOARD_CONFIRM_S = 7.0
+"""How long engage waits for the vehicle to report OFFBOARD, s."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the vehicle looks like at one control step."""
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_mps: np.ndarray
+    mode: str
+    """PX4 mode name as the link reports it ("OFFBOARD", "AUTO.LOITER", "AUTO.LAND", "NONE")."""
+    armed: bool | None
+    on_ground: bool
+    in_air: bool
+    telemetry_age_s: float
+    offboard_request: str = "none"
+    """The last OFFBOARD request: "none", "pending", "done" or "failed: <why>"."""
+    command_busy: bool = False
+    """A link command (land, disarm, closing the stream) is still under way."""
+
+
+# Actions the runner carries out, in order ----------------------------------------------------
+
+@dataclass(frozen=True)
+class Event:
+    text: str
+
+
+@dataclass(frozen=True)
+class StartOffboard:
+    """Ask for OFFBOARD (the setpoint stream is already running)."""
+
+
+@dataclass(frozen=True)
+class StopStreaming:
+    """Close the setpoint gate; with ``hold``, also end MAVSDK's re-sending (PX4 goes to HOLD)."""
+    hold: bool
+    reason: str
+
+
+@dataclass(frozen=True)
+class Yield:
+    """Someone else flies the vehicle: stop sending at once, change no mode, pause the watchdog."""
+    reason: str
+
+
+@dataclass(frozen=True)
+class PauseWatchdog:
+    pass
+
+
+@dataclass(frozen=True)
+class Land:
+    """Command PX4 LAND; with ``after_previous``, once the command under way has finished."""
+    after_previous: bool = False
+
+
+@dataclass(frozen=True)
+class Disarm:
+    pass
+
+
+@dataclass(frozen=True)
+class ResetController:
+    """OFFBOARD is engaged: the controller, the disturbance estimate and the state feed start anew."""
+
+
+@dataclass(frozen=True)
+class TakeInterrupt:
+    """The interrupt request has been acted on: clear it."""
+
+
+Action = Event | StartOffboard | StopStreaming | Yield | PauseWatchdog | Land | Disarm | \
+    ResetController | TakeInterrupt
+
+
+class StageMachine:
+    """One flight's stages. ``start()`` when armed, then per control step ``check`` (safety) and
+    ``advance`` (transitions); both return the actions to carry out."""
+
+    def __init__(self, mission: Mission, mission_ref: MissionReference, origin_ned_m: np.ndarray,
+                 config: AppConfig, yaw_at_arming_rad: float = 0.0) -> None:
+        self.mission = mission
+        self.mission_ref = mission_ref
+        self.origin = np.asarray(origin_ned_m, dtype=float)
+        self.yaw_at_arming_rad = yaw_at_arming_rad
+        self.flight_cfg = config.flight
+        self.safety_cfg = config.safety
+        self.geofence = config.geofence
+        self.stage = "preflight"
+        self.phase = "preflight"
+        self.stage_t0 = 0.0
+        self.outcome = ""
+        self.mission_completed = False
+        self.offboard_confirmed = False
+        self.mission_t0 = 0.0
+        self.climb_from = self.origin.copy()
+        self.descend_from = self.origin.copy()
+        self.settled_since: float | None = None
+        self.offboard_attempts = 1
+        self.land_attempts = 0
+        self.disarm_attempts = 0
+        self._actions: list[Action] = []
+
+    # ------------------------------------------------------------------------------------------
+    @property
+    def controlling(self) -> bool:
+        return self.stage in CONTROLLING_STAGES
+
+    @property
+    def start_ned_m(self) -> np.ndarray:
+        return self.origin + np.asarray(self.mission.start.pos_ned_m)
+
+    def descend_target(self) -> np.ndarray:
+        """Where the descent hands over to PX4 LAND: above the last point, NED, m."""
+        return np.array([self.descend_from[0], self.descend_from[1],
+                         self.origin[2] - self.flight_cfg.land_handover_height_m])
+
+    def reference(self, t_s: float) -> tuple[np.ndarray, float, int]:
+        """The stage's reference at flight time ``t_s``: (6,) NED position and velocity, yaw
+        (rad) and waypoint index; NaN where the companion does not fly the vehicle."""
+        mission, fc = self.mission, self.flight_cfg
+        if self.stage in ("warmup", "engage"):
+            return np.concatenate([self.origin, np.zeros(3)]), self.yaw_at_arming_rad, 0
+        if self.stage == "climb":
+            return ramp_reference(self.climb_from, self.start_ned_m, fc.takeoff_speed_mps,
+                                  t_s - self.stage_t0), math.radians(mission.start.yaw_deg), 0
+        if self.stage == "mission":
+            s = self.mission_ref.sample(t_s - self.mission_t0)
+            return s.x_ref, s.yaw_rad, s.waypoint_index
+        last = len(mission.waypoints) - 1
+        end_yaw = math.radians(mission.waypoints[-1].yaw_deg)
+        if self.stage == "descend":
+            return ramp_reference(self.descend_from, self.descend_target(), fc.land_speed_mps,
+                                  t_s - self.stage_t0), end_yaw, last
+        return np.full(6, math.nan), end_yaw, last
+
+    def horizon(self, t_s: float, ts_s: float, rows: int) -> np.ndarray:
+        """(rows, 6) reference states at ``t_s + k ts_s``: the controller's preview."""
+        if self.stage == "mission":
+            return self.mission_ref.horizon(t_s - self.mission_t0, ts_s, rows)
+        return np.stack([self.reference(t_s + k * ts_s)[0] for k in range(rows)])
+
+    def set_stage(self, stage: str, phase: str | None, t_s: float) -> None:
+        self.stage = stage
+        if phase is not None:
+            self.phase = phase
+        self.stage_t0 = t_s
+
+    def start(self, t_s: float) -> None:
+        """The vehicle is armed and the gate open: warm the stream up."""
+        self.set_stage("warmup", "takeoff", t_s)
+
+    def _emit(self, *actions: Action) -> None:
+        self._actions.extend(actions)
+
+    def _flush(self) -> list[Action]:
+        actions, self._actions = self._actions, []
+        return actions
+
+    # safety -----------------------------------------------------------------------------------
+    def check(self, obs: Observation, *, trip: str | None = None,
+              interrupted: bool = False) -> list[Action]:
+        """Safety rules, before the step: a watchdog ``trip``, an interrupt request, a mode change
+        by someone else, the geofence."""
+        t = obs.t_s
+        if trip is not None:
+            self._emit(Event(trip))
+            if self.controlling:
+                self.outcome = f"aborted: {trip}"
+                if trip.startswith("telemetry lost"):
+                    self.set_stage("lost", "abort", t)
+                else:
+                    self._enter_hold(t)
+        elif interrupted and self.stage not in ("hold", "px4-land", "disarm", "yielded", "lost",
+                                                "done"):
+            self.outcome = "interrupted"
+            self._emit(TakeInterrupt(),
+                       Event(f"interrupt: {self.safety_cfg.abort_action}, stop streaming"))
+            self._abort_to(self.safety_cfg.abort_action, obs)
+        elif interrupted and self.stage in ("hold", "px4-land", "yielded", "lost"):
+            self.outcome = (self.outcome or "interrupted") + "; left in " + obs.mode
+            self._emit(TakeInterrupt(), Event("second interrupt: leaving the vehicle as it is"))
+            self.set_stage("done", None, t)
+        elif self.stage in OFFBOARD_STAGES and self.offboard_confirmed and obs.mode != "OFFBOARD":
+            self._emit(Yield(f"mode switched to {obs.mode}"),
+                       Event(f"mode switched to {obs.mode} by someone else: stopped commanding, "
+                             "yielding"))
+            self.outcome = f"yielded: mode switched to {obs.mode} by another client"
+            self.set_stage("yielded", "abort", t)
+        elif self.stage in OFFBOARD_STAGES:
+            rel = np.asarray(obs.pos_ned_m) - self.origin
+            if not self.geofence.contains(rel):
+                self._emit(Event(f"geofence: left the box at NED {rel.round(2).tolist()} m "
+                                 "(relative to takeoff)"))
+                self.outcome = "aborted: geofence breach"
+                self._abort_to("hold", obs)
+        return self._flush()
+
+    def _abort_to(self, action: str, obs: Observation) -> None:
+        """Stop streaming now; then hold (and land later) or land at once."""
+        if self.stage in ("preflight", "warmup", "engage") and obs.on_ground:
+            self._emit(PauseWatchdog(), StopStreaming(hold=True, reason=self.stage))
+            self.set_stage("disarm", "abort", obs.t_s)
+        elif action == "land":
+            self._emit(PauseWatchdog(), StopStreaming(hold=True, reason=self.stage), Land())
+            self.set_stage("px4-land", "land", obs.t_s)
+        else:
+            self._enter_hold(obs.t_s)
+
+    def _enter_hold(self, t_s: float) -> None:
+        self._emit(PauseWatchdog(), StopStreaming(hold=True, reason=self.stage))
+        self.set_stage("hold", "hold", t_s)
+
+    # transitions ------------------------------------------------------------------------------
+    def advance(self, obs: Observation) -> list[Action]:
+        """The transitions out of the current stage, after the step."""
+        handler = _TRANSITIONS.get(self.stage)
+        if handler is not None:
+            handler(self, obs, obs.t_s - self.stage_t0)
+        return self._flush()
+
+    def _from_warmup(self, obs: Observation, stage_t: float) -> None:
+        if stage_t >= self.flight_cfg.offboard_warmup_s:
+            self._emit(StartOffboard())
+            self.set_stage("engage", None, obs.t_s)
+
+    def _from_engage(self, obs: Observation, stage_t: float) -> None:
+        request = obs.offboard_request
+        if request.startswith("failed"):
+            why = request.partition(": ")[2]
+            self._emit(Event(f"OFFBOARD refused: {why}"))
+            self.outcome = f"failed: {why}"
+            self._abort_to("land", obs)
+        elif obs.mode == "OFFBOARD":
+            self.offboard_confirmed = True
+            self._emit(Event("OFFBOARD engaged"), ResetController())
+            self.climb_from = np.asarray(obs.pos_ned_m, dtype=float).copy()
+            self.set_stage("climb", None, obs.t_s)
+        elif stage_t > OFFBOARD_CONFIRM_S:
+            answer = "request acknowledged" if request == "done" else "no answer yet"
+            self.outcome = (f"failed: vehicle did not report OFFBOARD within "
+                            f"{OFFBOARD_CONFIRM_S:g} s ({answer})")
+            self._emit(Event(self.outcome))
+            self._abort_to("land", obs)
+        elif request == "done" and stage_t > 2.0 * self.offboard_attempts \
+                and self.offboard_attempts < 3:
+            # PX4 acks DO_SET_MODE twice (ACCEPTED, then the real result) and MAVSDK returns
+            # on the first: a refusal shows only as no OFFBOARD in the heartbeat. Ask again.
+            self.offboard_attempts += 1
+            self._emit(StartOffboard())
+
+    def _from_climb(self, obs: Observation, stage_t: float) -> None:
+        fc = self.flight_cfg
+        t = obs.t_s
+        # The mission starts once the vehicle is at the start and settled there, or, for a
+        # controller with a steady-state offset (no integral action, in wind), once the
+        # climb reference has arrived and the vehicle has stopped moving.
+        start = self.start_ned_m
+        offset = float(np.linalg.norm(np.asarray(obs.pos_ned_m) - start))
+        climb_s = float(np.linalg.norm(start - self.climb_from)) / fc.takeoff_speed_mps
+        still = stage_t > climb_s and float(np.linalg.norm(obs.vel_ned_mps)) < 0.15
+        if offset < fc.start_tolerance_m or still:
+            self.settled_since = self.settled_since if self.settled_since is not None else t
+            if t - self.settled_since >= fc.start_settle_s:
+                self.mission_t0 = t
+                note = "" if offset < fc.start_tolerance_m else \
+                    f" (settled {offset:.2f} m from it)"
+                self._emit(Event(f"mission start reached: {self.mission.name}{note}"))
+                self.set_stage("mission", "mission", t)
+        else:
+            self.settled_since = None
+        if self.stage == "climb" and stage_t > fc.start_timeout_s:
+            self.outcome = "aborted: mission start not reached"
+            self._emit(Event(f"{self.outcome} within {fc.start_timeout_s:g} s"))
+            self._enter_hold(t)
+
+    def _from_mission(self, obs: Observation, stage_t: float) -> None:
+        if self.mission_ref.finished(obs.t_s - self.mission_t0):
+            self.mission_completed = True
+            self._emit(Event("mission complete, descending"))
+            self.descend_from = self.mission_ref.sample(self.mission_ref.duration_s).x_ref[:3]
+            self.set_stage("descend", "land", obs.t_s)
+
+    def _from_descend(self, obs: Observation, stage_t: float) -> None:
+        fc = self.flight_cfg
+        travel = np.linalg.norm(self.descend_target() - self.descend_from) / fc.land_speed_mps
+        height = self.origin[2] - obs.pos_ned_m[2]
+        if stage_t >= travel and (height <= fc.land_handover_height_m + 0.15
+                                  or stage_t >= travel + 3.0):
+            self._emit(Event(f"handing over to PX4 LAND at {height:.2f} m"), PauseWatchdog(),
+                       StopStreaming(hold=True, reason=self.stage), Land(after_previous=True))
+            self.set_stage("px4-land", None, obs.t_s)
+
+    def _from_hold(self, obs: Observation, stage_t: float) -> None:
+        if stage_t >= self.safety_cfg.hold_before_land_s and obs.in_air:
+            if obs.mode in ("AUTO.LOITER", "OFFBOARD"):
+                self._emit(Event("hold time over: PX4 LAND"), Land(after_previous=True))
+                self.set_stage("px4-land", "land", obs.t_s)
+            else:   # someone else flies it now
+                self._emit(Event(f"vehicle in {obs.mode}: not commanding, observing until landed"))
+                self.set_stage("yielded", "abort", obs.t_s)
+        elif obs.on_ground and stage_t > 0.5:
+            self.set_stage("disarm", None, obs.t_s)
+
+    def _from_px4_land(self, obs: Observation, stage_t: float) -> None:
+        retry_due = stage_t > 3.0 * (self.land_attempts + 1)
+        if obs.on_ground:
+            self.set_stage("disarm", "land" if self.phase == "land" else self.phase, obs.t_s)
+        elif (retry_due and obs.mode in ("AUTO.LOITER", "OFFBOARD")
+              and self.land_attempts < 5 and not obs.command_busy):
+            self.land_attempts += 1      # LAND was refused or lost: ask again
+            self._emit(Event(f"vehicle still in {obs.mode}: PX4 LAND again"), Land())
+        elif stage_t > self.flight_cfg.landed_timeout_s:
+            self.outcome = (self.outcome or "aborted") + "; landing not confirmed"
+            self._emit(Event("landing not confirmed in time"))
+            self.set_stage("done", None, obs.t_s)
+
+    def _from_yielded(self, obs: Observation, stage_t: float) -> None:
+        if obs.on_ground and obs.armed is False:
+            self.set_stage("done", "done", obs.t_s)
+
+    def _from_lost(self, obs: Observation, stage_t: float) -> None:
+        if obs.telemetry_age_s < 0.5:
+            self._emit(Event(f"link: vehicle back ({obs.mode}, "
+                             f"{'in air' if obs.in_air else 'on the ground'}); observing"))
+            self.outcome += "; vehicle returned"
+            self.set_stage("yielded", "abort", obs.t_s)
+        elif obs.telemetry_age_s > self.safety_cfg.reattach_timeout_s:
+            self._emit(Event("vehicle did not come back"))
+            self.outcome += "; vehicle not seen again"
+            self.set_stage("done", "abort", obs.t_s)
+
+    def _from_disarm(self, obs: Observation, stage_t: float) -> None:
+        # PX4 disarms by itself after landing (COM_DISARM_LAND); ask only if it does not.
+        if obs.armed is False:
+            self.set_stage("done", "done", obs.t_s)
+        elif stage_t > 1.0 + self.disarm_attempts and not obs.command_busy:
+            if self.disarm_attempts >= 5:
+                self._emit(Event("disarm not confirmed"))
+                self.set_stage("done", None, obs.t_s)
+            else:
+                self.disarm_attempts += 1
+                self._emit(Disarm())
+
+
+_TRANSITIONS = {
+    "warmup": StageMachine._from_warmup,
+    "engage": StageMachine._from_engage,
+    "climb": StageMachine._from_climb,
+    "mission": StageMachine._from_mission,
+    "descend": StageMachine._from_descend,
+    "hold": StageMachine._from_hold,
+    "px4-land": StageMachine._from_px4_land,
+    "yielded": StageMachine._from_yielded,
+    "lost": StageMachine._from_lost,
+    "disarm": StageMachine._from_disarm,
+}

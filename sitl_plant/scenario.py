@@ -18,11 +18,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-from sitl_plant.config import ConfigError, dataclass_from_table, from_toml
+from sitl_plant.config import (ConfigError, check_finite, check_non_negative, dataclass_from_table,
+                               from_toml)
 from sitl_plant.dryden import DrydenTurbulence
-from sitl_plant.wind import ConstantWind, GaussianWind, SquareGust, WindComponent
+from sitl_plant.wind import (ActsAs, ConstantWind, GaussianWind, SquareGust, WindComponent,
+                             wind_from_direction)
 
-__all__ = ["Scenario", "ScenarioError", "list_scenarios", "load_scenario", "scenario_from_dict"]
+__all__ = ["Scenario", "ScenarioError", "list_scenarios", "load_scenario", "scenario_from_dict",
+           "wind_from_params"]
 
 ScenarioError = ConfigError
 
@@ -145,3 +148,53 @@ def load_scenario(name_or_path: str) -> Scenario:
                               f"({', '.join(list_scenarios())}) nor a file")
         text, where, default_name = path.read_text(), path.name, path.stem
     return from_toml(text, where, lambda table: scenario_from_dict(table, default_name))
+
+
+def wind_from_params(speed_mps: float = 0.0, direction_deg: float = 0.0,
+                     turbulence_mps: float = 0.0, *, gust_mps: float = 0.0,
+                     gust_start_s: float = 0.0, gust_end_s: float = 0.0,
+                     acts_as: ActsAs = "velocity") -> Scenario:
+    """A scenario from ArduPilot-style simulator parameters (what the server builds on PARAM_SET
+    of SIM_WIND_*; apply it with ``Plant.set_scenario``).
+
+    Parameters
+    ----------
+    speed_mps
+        SIM_WIND_SPD: steady wind speed, m/s (no altitude profile, as ArduPilot's default).
+    direction_deg
+        SIM_WIND_DIR: direction the wind comes FROM, degrees clockwise from north (ArduPilot).
+    turbulence_mps
+        SIM_WIND_TURB: turbulence standard deviation of the horizontal components, m/s. Realised
+        as MIL-F-8785C Dryden turbulence (mean wind excluded, forming filters run at the steady
+        speed) with σ_u = σ_v = ``turbulence_mps`` and σ_w from the MIL ratio at the current height.
+    gust_mps, gust_start_s, gust_end_s
+        Optional square gust of ``gust_mps`` (m/s, or N when ``acts_as="force"``) from the same
+        direction, added between ``gust_start_s`` and ``gust_end_s`` (scenario time, s).
+    acts_as
+        ``"velocity"``: the steady wind, gust and turbulence are air velocities acting through
+        drag. ``"force"``: the steady wind and gust are forces (``speed_mps`` read as newtons),
+        turbulence becomes the drag force on a vehicle at rest.
+
+    Returns a scenario named ``"params"`` with no wind when every amplitude is zero (calm).
+    Raises ConfigError naming the parameter on bad values.
+    """
+    check_non_negative("SIM_WIND_SPD", speed_mps)
+    check_finite("SIM_WIND_DIR", direction_deg)
+    check_non_negative("SIM_WIND_TURB", turbulence_mps)
+    check_non_negative("gust_mps", gust_mps)
+    components: list[WindComponent] = []
+    if speed_mps > 0:
+        components.append(WindComponent(
+            ConstantWind(wind_from_direction(speed_mps, direction_deg)), acts_as))
+    if gust_mps > 0:
+        components.append(WindComponent(
+            SquareGust(gust_start_s, gust_end_s, wind_from_direction(gust_mps, direction_deg)),
+            acts_as))
+    if turbulence_mps > 0:
+        components.append(WindComponent(DrydenTurbulence(
+            wind_speed_20ft_mps=speed_mps, direction_from_deg=direction_deg,
+            include_mean_wind=False, sigma_horizontal_mps=turbulence_mps), acts_as))
+    description = (f"SIM_WIND_SPD={speed_mps:g} SIM_WIND_DIR={direction_deg:g} "
+                   f"SIM_WIND_TURB={turbulence_mps:g} gust={gust_mps:g}@{gust_start_s:g}-"
+                   f"{gust_end_s:g}s acts_as={acts_as}")
+    return Scenario(name="params", description=description, wind=tuple(components))

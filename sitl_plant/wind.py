@@ -16,15 +16,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal, Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 
 from sitl_plant.config import ConfigError, check_finite, check_non_negative, check_triple
 from sitl_plant.dryden import DrydenTurbulence
-
-if TYPE_CHECKING:
-    from sitl_plant.scenario import Scenario
 
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -32,7 +29,7 @@ ActsAs = Literal["force", "velocity"]
 
 __all__ = [
     "ActsAs", "ConstantWind", "DrydenTurbulence", "GaussianWind", "SquareGust", "WindComponent",
-    "WindModel", "WindProcess", "wind_from_direction", "wind_from_params",
+    "WindModel", "WindProcess", "wind_from_direction",
 ]
 
 
@@ -201,54 +198,3 @@ def wind_from_direction(speed_mps: float, direction_from_deg: float) -> Vec3:
     0 = from the north, so the air moves south)."""
     chi = math.radians(direction_from_deg)
     return (-speed_mps * math.cos(chi), -speed_mps * math.sin(chi), 0.0)
-
-
-def wind_from_params(speed_mps: float = 0.0, direction_deg: float = 0.0,
-                     turbulence_mps: float = 0.0, *, gust_mps: float = 0.0,
-                     gust_start_s: float = 0.0, gust_end_s: float = 0.0,
-                     acts_as: ActsAs = "velocity") -> "Scenario":
-    """A scenario from ArduPilot-style simulator parameters (what the server builds on PARAM_SET
-    of SIM_WIND_*; apply it with ``Plant.set_scenario``).
-
-    Parameters
-    ----------
-    speed_mps
-        SIM_WIND_SPD: steady wind speed, m/s (no altitude profile, as ArduPilot's default).
-    direction_deg
-        SIM_WIND_DIR: direction the wind comes FROM, degrees clockwise from north (ArduPilot).
-    turbulence_mps
-        SIM_WIND_TURB: turbulence standard deviation of the horizontal components, m/s. Realised
-        as MIL-F-8785C Dryden turbulence (mean wind excluded, forming filters run at the steady
-        speed) with σ_u = σ_v = ``turbulence_mps`` and σ_w from the MIL ratio at the current height.
-    gust_mps, gust_start_s, gust_end_s
-        Optional square gust of ``gust_mps`` (m/s, or N when ``acts_as="force"``) from the same
-        direction, added between ``gust_start_s`` and ``gust_end_s`` (scenario time, s).
-    acts_as
-        ``"velocity"``: the steady wind, gust and turbulence are air velocities acting through
-        drag. ``"force"``: the steady wind and gust are forces (``speed_mps`` read as newtons),
-        turbulence becomes the drag force on a vehicle at rest.
-
-    Returns a scenario named ``"params"`` with no wind when every amplitude is zero (calm).
-    Raises ConfigError naming the parameter on bad values.
-    """
-    from sitl_plant.scenario import Scenario  # scenario.py imports this module
-    check_non_negative("SIM_WIND_SPD", speed_mps)
-    check_finite("SIM_WIND_DIR", direction_deg)
-    check_non_negative("SIM_WIND_TURB", turbulence_mps)
-    check_non_negative("gust_mps", gust_mps)
-    components: list[WindComponent] = []
-    if speed_mps > 0:
-        components.append(WindComponent(
-            ConstantWind(wind_from_direction(speed_mps, direction_deg)), acts_as))
-    if gust_mps > 0:
-        components.append(WindComponent(
-            SquareGust(gust_start_s, gust_end_s, wind_from_direction(gust_mps, direction_deg)),
-            acts_as))
-    if turbulence_mps > 0:
-        components.append(WindComponent(DrydenTurbulence(
-            wind_speed_20ft_mps=speed_mps, direction_from_deg=direction_deg,
-            include_mean_wind=False, sigma_horizontal_mps=turbulence_mps), acts_as))
-    description = (f"SIM_WIND_SPD={speed_mps:g} SIM_WIND_DIR={direction_deg:g} "
-                   f"SIM_WIND_TURB={turbulence_mps:g} gust={gust_mps:g}@{gust_start_s:g}-"
-                   f"{gust_end_s:g}s acts_as={acts_as}")
-    return Scenario(name="params", description=description, wind=tuple(components))

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from sitl_plant.dryden import DrydenTurbulence
-from sitl_plant.scenario import Scenario, list_scenarios, load_scenario, scenario_from_dict
+from sitl_plant.scenario import (Scenario, list_scenarios, load_scenario, scenario_from_dict,
+                                 wind_from_params)
 from sitl_plant.config import ConfigError
-from sitl_plant.wind import (ConstantWind, GaussianWind, SquareGust, WindComponent,
-                             wind_from_direction, wind_from_params)
+from sitl_plant.wind import ConstantWind, GaussianWind, SquareGust, WindComponent, wind_from_direction
 
 DT_S = 0.002
 HERE = (0.0, 0.0, -5.0)

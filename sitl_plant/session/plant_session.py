@@ -1,0 +1,324 @@
+"""``PlantSession``: the sans-I/O session that wires the parts together and runs the clock.
+
+It owns the :class:`~sitl_plant.plant.Plant` and advances it to ``now`` before every event, so
+physics, stream timers, the offboard proof-of-life and loss timeouts, failsafe and auto-disarm
+all run on the same simulated clock. Its own rules:
+
+* Malformed datagrams are counted and ignored; a handler that raises is counted, never fatal.
+* Messages with a target are filtered on target system/component (0 = broadcast).
+* A link answers whoever last sent to it. TIMESYNC requests are answered with sim time;
+  MISSION_REQUEST_LIST with an empty list (no missions, fences or rally points here).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Callable, Iterable
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl_plant.modes import FlightMode
+from sitl_plant.params import ParamStore, parameter_specs
+from sitl_plant.rotation import euler_from_quat
+from sitl_plant.session.battery import Battery
+from sitl_plant.session.commander import SUPERVISION_PERIOD_S, Commander
+from sitl_plant.session.commands import CommandHandler
+from sitl_plant.session.common import (COMPONENT_ID, Address, Datagram, LogStatus,
+                                           Message, SessionConfig, SessionCounters, vec)
+from sitl_plant.session.failures import SensorFailures
+from sitl_plant.session.links import Link, Links
+from sitl_plant.session.offboard import OffboardTracker
+from sitl_plant.session.parameters import ParameterService, ScenarioLoader, WindBuilder
+from sitl_plant.telemetry import Snapshot
+
+if TYPE_CHECKING:
+    from sitl_plant.plant import Plant
+    from sitl_plant.vehicle import VehicleParams
+
+Handler = Callable[[Message, Link, float], None]
+
+
+class PlantSession:
+    """One simulated PX4 vehicle on two MAVLink links (offboard API and ground station).
+
+    The parts, each owning its state: :attr:`links` (peers, streams, outbox, STATUSTEXT),
+    :attr:`offboard` (setpoints and signs of life), :attr:`commander` (mode, arming, failsafe),
+    :attr:`commands` (COMMAND_*), :attr:`param_service` (PARAM_*), :attr:`failures`,
+    :attr:`battery`.
+    """
+
+    def __init__(self, plant: Plant, vehicle: VehicleParams,
+                 config: SessionConfig = SessionConfig(), *,
+                 scenario_names: Iterable[str] = (), scenario_loader: ScenarioLoader | None = None,
+                 wind_builder: WindBuilder | None = None) -> None:
+        """
+        plant: a :class:`sitl_plant.plant.Plant` at rest on the ground.
+        vehicle: its :class:`~sitl_plant.vehicle.VehicleParams` (parameter values).
+        scenario_names: bundled scenario names, indexed by SIM_WIND_SCEN.
+        scenario_loader: name -> Scenario (for SIM_WIND_SCEN).
+        wind_builder: ``wind_from_params``-like callable (for SIM_WIND_*).
+        """
+        self.plant = plant
+        self.vehicle = vehicle
+        self.config = config
+        names = list(scenario_names)
+        self.params = ParamStore(parameter_specs(vehicle, config.instance, names))
+        for name, value in config.param_overrides:
+            self.params.set(name, value, force=True)
+        self.system_id = int(self.params.get("MAV_SYS_ID"))
+        self.counters = SessionCounters()
+        self.last_handler_error = ""
+
+        start = plant.time_s
+        self._now = start
+        self._next_supervision_s = start
+        self._log_batches: list[tuple[list, LogStatus]] = []
+        self.links = Links(config, self.system_id, start)
+        statustext = self.links.statustext
+        self.battery = Battery(config.battery_capacity_mah, vehicle.thrust_max_n)
+        self.failures = SensorFailures()
+        self.offboard = OffboardTracker(plant, config, self.counters, statustext)
+        self.commander = Commander(plant, self.params, config, self.counters, self.offboard,
+                                   self.failures, statustext)
+        self.commands = CommandHandler(self.commander, self.failures, self.links, self.params,
+                                       config, self.counters, self.snapshot)
+        self.param_service = ParameterService(self.params, plant, self.links, names,
+                                              scenario_loader, wind_builder)
+        ps = self.param_service
+        #: msg id -> (filtered on target system/component, handler)
+        self._handlers: dict[int, tuple[bool, Handler]] = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: (False, self.links.on_heartbeat),
+            mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: (True, self._on_set_attitude_target),
+            mavlink.MAVLINK_MSG_ID_COMMAND_LONG: (True, self.commands.on_command_long),
+            mavlink.MAVLINK_MSG_ID_COMMAND_INT: (True, self.commands.on_command_int),
+            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: (True, ps.on_param_request_read),
+            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: (True, ps.on_param_request_list),
+            mavlink.MAVLINK_MSG_ID_PARAM_SET: (True, ps.on_param_set),
+            mavlink.MAVLINK_MSG_ID_TIMESYNC: (False, self._on_timesync),
+            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: (True, self._on_mission_request_list),
+            mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+                (True, self.offboard.on_unsupported_setpoint),
+            mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT:
+                (True, self.offboard.on_unsupported_setpoint),
+        }
+
+        self.plant.command_motors_off()
+        ps.boot({name for name, _ in config.param_overrides})
+
+    # ------------------------------------------------------------------ the sans-I/O interface
+
+    def receive_datagram(self, data: bytes, link: str, addr: Address, now: float) -> None:
+        """Handle one UDP datagram that arrived on ``link`` from ``addr`` at sim time ``now``.
+
+        Whatever fell due before ``now`` (a loss timeout, a stream slot) runs first, so events
+        keep their simulated order even when the timer has not fired yet.
+        """
+        self.handle_timer(now)
+        state = self.links[link]
+        state.peer = addr
+        self.counters.datagrams_received += 1
+        decoded = state.codec.decode(data)
+        self.counters.malformed += decoded.malformed
+        for message in decoded.messages:
+            self.counters.messages_received += 1
+            self._handle_message(message, state, now)
+        self.commander.supervise(now)
+
+    def handle_timer(self, now: float) -> None:
+        """Run what is due up to sim time ``now``: physics, checks, telemetry.
+
+        Deadlines that passed since the last call are run in time order, each with the state at
+        its own time, so a late call (an event loop wakes with millisecond granularity, which
+        at 10x is 10 ms of flight) still streams at the configured rates. A call more than
+        ``config.max_catch_up_s`` late skips the missed deadlines instead (counted in
+        ``counters.late_timers``), as an overloaded PX4 would.
+        """
+        if now - self._earliest_deadline() > self.config.max_catch_up_s:
+            self.counters.late_timers += 1
+            self._run_deadline(now)
+            return
+        while True:
+            t = self._earliest_deadline()
+            if t > now:
+                break
+            self._run_deadline(t)
+        self._advance(now)
+        self.commander.supervise(now)
+
+    def get_timer(self) -> float:
+        """Sim time at which :meth:`handle_timer` must run next."""
+        timer = self._earliest_deadline()
+        loss = self.commander.offboard_loss_deadline_s()
+        return timer if loss is None else min(timer, loss)
+
+    def datagrams_to_send(self, now: float) -> list[Datagram]:
+        """(link, address, bytes) to send now; empties the outbox."""
+        out = self.links.take_outbox()
+        self.counters.datagrams_sent += len(out)
+        return out
+
+    def pop_log_batches(self) -> list[tuple[list, LogStatus]]:
+        """Ground-truth records produced since the last call, each batch with its session state."""
+        batches, self._log_batches = self._log_batches, []
+        return batches
+
+    # ------------------------------------------------------------------ state queries
+
+    @property
+    def now(self) -> float:
+        """Latest sim time the session has seen."""
+        return self._now
+
+    @property
+    def mode(self) -> FlightMode:
+        """Current flight mode."""
+        return self.commander.mode
+
+    @property
+    def armed(self) -> bool:
+        return self.commander.armed
+
+    @property
+    def failsafe(self) -> bool:
+        """True while a failsafe (or flight termination) is in force."""
+        return self.commander.failsafe
+
+    @property
+    def failed_units(self) -> set[int]:
+        """FAILURE_UNIT_* currently off (MAV_CMD_INJECT_FAILURE)."""
+        return self.failures.units
+
+    @property
+    def sp_rx_t_s(self) -> float:
+        """Sim time of the latest accepted setpoint (NaN before the first)."""
+        return self.offboard.sp_rx_t_s
+
+    @property
+    def scenario_names(self) -> list[str]:
+        """Bundled scenario names, indexed by SIM_WIND_SCEN."""
+        return self.param_service.scenario_names
+
+    @property
+    def base_mode(self) -> int:
+        return self.commander.base_mode
+
+    @property
+    def system_status(self) -> int:
+        return self.commander.system_status
+
+    @property
+    def landed_state(self) -> int:
+        return self.commander.landed_state
+
+    def offboard_signal_ok(self, now: float) -> bool:
+        """True if setpoints with thrust have been arriving at >= 2 Hz for the last second."""
+        return self.offboard.signal_ok(now)
+
+    def link_peer(self, link: str) -> Address:
+        """Where ``link`` currently sends."""
+        return self.links[link].peer
+
+    def log_status(self) -> LogStatus:
+        """The state logged with the ground-truth records that follow."""
+        commander = self.commander
+        return LogStatus(commander.mode.px4_name, commander.armed, commander.failsafe,
+                         self.offboard.sp_rx_t_s, self.counters.setpoints_accepted,
+                         self.counters.setpoints_rejected)
+
+    def snapshot(self) -> Snapshot:
+        """Telemetry view of the vehicle now."""
+        plant = self.plant
+        commander = self.commander
+        state = plant.state
+        q = vec(state.q_ned_frd, 4)
+        target_q, target_thrust = plant.attitude_target
+        _, air_vel = plant.wind_now
+        voltage, remaining = self.battery.voltage_and_remaining()
+        return Snapshot(
+            t_s=plant.time_s,
+            pos_ned_m=vec(state.pos_ned_m, 3),
+            vel_ned_mps=vec(state.vel_ned_mps, 3),
+            acc_ned_mps2=vec(state.acc_ned_mps2, 3),
+            q_ned_frd=q,
+            euler_rad=euler_from_quat(q),
+            rates_frd_radps=vec(state.rates_frd_radps, 3),
+            air_vel_ned_mps=vec(air_vel, 3),
+            target_q_ned_frd=vec(target_q, 4),
+            target_thrust_norm=float(target_thrust),
+            base_mode=commander.base_mode,
+            custom_mode=commander.mode.custom_mode,
+            system_status=commander.system_status,
+            landed_state=commander.landed_state,
+            battery_voltage_v=voltage,
+            battery_current_a=self.battery.current_a,
+            battery_consumed_mah=self.battery.consumed_mah,
+            battery_remaining_pct=remaining,
+            home=self.config.home,
+            prearm_ok=commander.armed or commander.prearm_failure(self._now) is None,
+            gravity_mps2=self.vehicle.gravity_mps2,
+            unix_time_at_boot_s=self.config.unix_time_at_boot_s,
+            unhealthy_sensors=self.failures.unhealthy_bits(),
+            gps_fix_type=self.failures.gps_fix_type(),
+        )
+
+    # ------------------------------------------------------------------ time
+
+    def _earliest_deadline(self) -> float:
+        return min(self._next_supervision_s, self.links.next_due_s())
+
+    def _run_deadline(self, t: float) -> None:
+        self._advance(t)
+        if t >= self._next_supervision_s:
+            self._next_supervision_s = t + SUPERVISION_PERIOD_S
+        self.commander.supervise(t)
+        self.links.send_due(t, self.snapshot)
+
+    def _advance(self, now: float) -> None:
+        if now <= self._now:
+            return
+        status = self.log_status()
+        plant = self.plant
+        if now > plant.time_s:
+            t0 = plant.time_s
+            records = plant.advance(now)
+            if records:
+                self._log_batches.append((records, status))
+            self.battery.integrate(plant.state.rotor_thrust_n, self.commander.armed,
+                                   plant.time_s - t0)
+        self._now = now
+
+    # ------------------------------------------------------------------ incoming messages
+
+    def _handle_message(self, message: Message, link: Link, now: float) -> None:
+        entry = self._handlers.get(message.get_msgId())
+        if entry is None:
+            return
+        targeted, handler = entry
+        try:
+            if targeted and not self._targets_us(message.target_system, message.target_component):
+                return
+            handler(message, link, now)
+        except Exception as exc:  # a bug must not stop the vehicle; counted and kept for the log
+            self.counters.handler_errors += 1
+            self.last_handler_error = f"{message.get_type()}: {type(exc).__name__}: {exc}"
+
+    def _targets_us(self, target_system: int, target_component: int) -> bool:
+        ok = (target_system in (0, self.system_id)
+              and target_component in (0, COMPONENT_ID))
+        if not ok:
+            self.counters.wrong_target += 1
+        return ok
+
+    def _on_set_attitude_target(self, message: Message, link: Link, now: float) -> None:
+        setpoint = self.offboard.on_set_attitude_target(message, now)
+        if setpoint is not None:
+            self.commander.on_setpoint(setpoint)
+
+    def _on_mission_request_list(self, message: Message, link: Link, now: float) -> None:
+        """No missions, fences or rally points here: an empty list, so ground stations move on."""
+        self.links.send(link, mavlink.MAVLink_mission_count_message(
+            message.get_srcSystem(), message.get_srcComponent(), 0, message.mission_type))
+
+    def _on_timesync(self, message: Message, link: Link, now: float) -> None:
+        if message.tc1 == 0:  # a request: answer with our time, as PX4
+            self.links.send(link, mavlink.MAVLink_timesync_message(
+                int(round(self.plant.time_s * 1e9)), message.ts1))

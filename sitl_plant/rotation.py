@@ -93,16 +93,24 @@ def euler_from_quat(q: Quat) -> Vec3:
 
 
 def quat_between(src: Vec3, dst: Vec3) -> Quat:
-    """Shortest-arc rotation taking the unit vector ``src`` onto the unit vector ``dst``."""
+    """Shortest-arc rotation taking the unit vector ``src`` onto the unit vector ``dst``.
+
+    From the angle atan2(|src × dst|, src · dst) about src × dst, which stays accurate when the
+    vectors are nearly opposite (the half-way form 1 + src · dst loses its digits there)."""
     cx = src[1] * dst[2] - src[2] * dst[1]
     cy = src[2] * dst[0] - src[0] * dst[2]
     cz = src[0] * dst[1] - src[1] * dst[0]
     dot = src[0] * dst[0] + src[1] * dst[1] + src[2] * dst[2]
-    if dot < -1.0 + 1e-9:
+    s = math.sqrt(cx * cx + cy * cy + cz * cz)
+    if s < 1e-12:
+        if dot > 0.0:
+            return (1.0, 0.0, 0.0, 0.0)
         # Opposite vectors: any axis perpendicular to src will do.
         ax = (0.0, -src[2], src[1]) if abs(src[0]) < 0.9 else (-src[1], src[0], 0.0)
         return quat_normalize((0.0, *ax))
-    return quat_normalize((1.0 + dot, cx, cy, cz))
+    half = 0.5 * math.atan2(s, dot)
+    k = math.sin(half) / s
+    return (math.cos(half), cx * k, cy * k, cz * k)
 
 
 def quat_from_yaw(yaw_rad: float) -> Quat:

@@ -26,12 +26,11 @@ PN, PE, PD, VN, VE, VD, QW, QX, QY, QZ, WX, WY, WZ = range(13)
 
 def rotor_wrench(vehicle: VehicleParams, f: Rotors) -> tuple[float, float, float, float]:
     """(total thrust N, roll, pitch, yaw torque N m) of rotor thrusts ``f`` (PX4 quadx order)."""
-    arm = vehicle.arm_length_m
     k_yaw = vehicle.rotor_torque_max_nm / vehicle.rotor_thrust_max_n
     f1, f2, f3, f4 = f
     return (f1 + f2 + f3 + f4,
-            arm * (-f1 + f2 + f3 - f4),
-            arm * (f1 - f2 + f3 - f4),
+            vehicle.arm_roll_m * (-f1 + f2 + f3 - f4),
+            vehicle.arm_pitch_m * (f1 - f2 + f3 - f4),
             k_yaw * (f1 + f2 - f3 - f4))
 
 

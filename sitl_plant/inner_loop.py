@@ -1,25 +1,37 @@
-"""PX4-like inner loop: attitude P on the quaternion error → rate PID → torque → X-quad mixer.
+"""PX4's multicopter inner loop as PX4 SITL (SIH) runs it: attitude → rate → allocation.
 
-The attitude law follows PX4's ``AttitudeControl``: tilt (the thrust axis) is corrected first and
-yaw enters with ``yaw_weight``; the error is 2·sign(q_e,w)·vec(q_e) of q_e = q⁻¹ ⊗ q_sp; a yaw-rate
-feed-forward is added in the body frame; rates are limited. The rate law follows PX4's
-``RateControl``: P on the rate error, a bounded integral (frozen on the ground), D on the measured
-angular acceleration. Gains are in angular-acceleration units and multiplied by the inertia.
-The mixer allocates collective thrust and torques to the four rotors (PX4 quadx order) with
-per-rotor saturation 0..T_max, giving priority to roll and pitch, then thrust, then yaw (as PX4 does
-with airmode off: thrust is only reduced to keep roll/pitch authority, yaw goes first).
+One ``update`` per inner-loop tick (PX4 SIH: 250 Hz, IMU_INTEG_RATE), on the vehicle's true
+attitude and body rates (PX4's EKF2 attitude in SIH has no structural lag; the plant has no
+sensor noise):
+
+1. gyro: PX4's second-order low-pass at IMU_GYRO_CUTOFF; its derivative, low-passed at
+   IMU_DGYRO_CUTOFF, is the angular acceleration the D term sees (PX4 differentiates the
+   already filtered gyro);
+2. rate controller (mc_rate_control's RateControl): the rate setpoint of the *previous* tick
+   (PX4's attitude controller runs on its own work queue, one tick behind the rate loop),
+   torque = K·P·e + I − K·D·α + FF·ω_sp, normalised; the integrator is fed K·I·e with PX4's
+   i-factor 1 − (e / 400°/s)², blocked in the direction the allocation saturates, frozen on the
+   ground, bounded by MC_*_INT_LIM; the yaw torque is low-passed at MC_YAW_TQ_CUTOFF;
+3. control allocation (``allocation.allocate``): motor commands 0..1;
+4. attitude controller (mc_att_control's AttitudeControl): the rate setpoint for the next tick
+   from the quaternion error, tilt first, yaw weighted by MC_YAW_WEIGHT, rates limited.
+
+The rotors (first-order lag SIH_T_TAU, thrust SIH_T_MAX · command) are the dynamics' business.
 """
 
 from __future__ import annotations
 
 import math
 
+from sitl_plant.allocation import Motors, allocate, allocated_torque
+from sitl_plant.filters import AlphaFilter, LowPass2p
 from sitl_plant.rotation import (Quat, Vec3, body_z_in_ned, quat_between, quat_canonical,
                                  quat_conjugate, quat_multiply, rotate_ned_to_frd)
-from sitl_plant.vehicle import VehicleParams
+from sitl_plant.vehicle import AttitudeControlParams
 
-Rotors = tuple[float, float, float, float]
-
+INNER_LOOP_RATE_HZ = 250.0
+"""PX4 SITL SIH's rate loop, attitude loop and allocation rate (min(IMU_GYRO_RATEMAX,
+IMU_INTEG_RATE) = min(800, 250) Hz)."""
 _I_FADE_RADPS = math.radians(400.0)  # PX4 RateControl: no integration beyond this rate error
 
 
@@ -53,82 +65,74 @@ def _clamp(value: float, limit: float) -> float:
     return limit if value > limit else (-limit if value < -limit else value)
 
 
-def mix_quad_x(vehicle: VehicleParams, thrust_n: float, torque_frd_nm: Vec3) -> Rotors:
-    """Rotor thrust commands (N, PX4 quadx order) for collective thrust and body torques.
-
-    Roll/pitch come first: the collective is lowered if a rotor would exceed T_max, and roll/pitch
-    are scaled down only if they alone do not fit; yaw gets what headroom is left.
-    """
-    t_max = vehicle.rotor_thrust_max_n
-    arm = vehicle.arm_length_m
-    k_yaw = vehicle.rotor_torque_max_nm / t_max
-    a = torque_frd_nm[0] / (4.0 * arm)
-    b = torque_frd_nm[1] / (4.0 * arm)
-    c = torque_frd_nm[2] / (4.0 * k_yaw)
-    t = 0.25 * thrust_n
-    t = 0.0 if t < 0.0 else (t_max if t > t_max else t)
-    # Roll/pitch parts per rotor are (b − a, a − b, a + b, −a − b): symmetric, spread ±(|a| + |b|).
-    spread = abs(a) + abs(b)
-    if 2.0 * spread > t_max:  # roll/pitch alone do not fit: scale them
-        s = t_max / (2.0 * spread)
-        a, b, spread = a * s, b * s, spread * s
-    if t + spread > t_max:  # lower the collective to keep roll/pitch
-        t = t_max - spread
-    if t - spread < 0.0:  # low collective: scale roll/pitch down rather than add thrust
-        s = t / spread
-        a, b = a * s, b * s
-    base = (t + b - a, t + a - b, t + a + b, t - a - b)
-    # Yaw enters with + on rotors 1, 2 (CCW) and − on rotors 3, 4 (CW), within the headroom.
-    c_hi = min(t_max - base[0], t_max - base[1], base[2], base[3])
-    c_lo = max(-base[0], -base[1], base[2] - t_max, base[3] - t_max)
-    c = (c_hi if c > c_hi else (c_lo if c < c_lo else c)) if c_lo <= c_hi else 0.0
-    return (_clip(base[0] + c, t_max), _clip(base[1] + c, t_max),
-            _clip(base[2] - c, t_max), _clip(base[3] - c, t_max))
-
-
-def _clip(f: float, t_max: float) -> float:
-    return 0.0 if f < 0.0 else (t_max if f > t_max else f)
-
-
 class AttitudeController:
-    """Attitude + rate controller and mixer; one ``update`` per physics step."""
+    """PX4's attitude controller, rate controller and allocation; one ``update`` per tick of
+    ``dt_s`` (1 / INNER_LOOP_RATE_HZ unless the physics rate says otherwise)."""
 
-    def __init__(self, vehicle: VehicleParams) -> None:
-        self.vehicle = vehicle
-        p = vehicle.attitude_control
-        self._att_p = p.attitude_p_per_s
-        self._yaw_weight = p.yaw_weight
-        self._rate_max = tuple(math.radians(r) for r in p.rate_max_degps)
-        self._kp, self._ki, self._kd = p.rate_p_per_s, p.rate_i_per_s2, p.rate_d
-        self._i_lim = p.rate_integrator_limit_radps2
+    def __init__(self, params: AttitudeControlParams, dt_s: float) -> None:
+        self.dt_s = dt_s
+        self.params = params
         self.reset()
+        self.set_params(params)
+
+    def set_params(self, params: AttitudeControlParams) -> None:
+        """New gains from the next tick on (PX4 applies a parameter change at once); the
+        integrators keep their state, the filters start again from the next sample."""
+        self.params = params
+        self._att_p = params.attitude_p_per_s
+        self._rate_max = params.rate_max_radps
+        self._kp, self._ki, self._kd, self._ff, self._i_lim = params.rate_gains()
+        self._make_filters()
 
     def reset(self) -> None:
-        """Forget the integral and the derivative history (after disarm, on the ground)."""
+        """Forget integrators, filters and the held rate setpoint (disarmed, on the ground)."""
         self._integral = [0.0, 0.0, 0.0]
         self._prev_rates: Vec3 | None = None
+        self._sat_pos = [False, False, False]
+        self._sat_neg = [False, False, False]
         self.rate_setpoint_radps: Vec3 = (0.0, 0.0, 0.0)
+        self._make_filters()
+
+    def _make_filters(self) -> None:
+        p, dt = self.params, self.dt_s
+        self._gyro_lpf = [LowPass2p(1.0 / dt, p.imu_gyro_cutoff) for _ in range(3)]
+        self._dgyro_lpf = [AlphaFilter(dt, p.imu_dgyro_cutoff) for _ in range(3)]
+        self._yaw_tq_lpf = AlphaFilter(dt, p.mc_yaw_tq_cutoff)
+        self._prev_rates = None
 
     def update(self, q: Quat, rates_frd_radps: Vec3, q_sp: Quat, thrust_norm: float,
-               yaw_rate_ff_radps: float, dt_s: float, integrate: bool = True) -> Rotors:
-        """Rotor thrust commands (N) that track ``q_sp`` and collective ``thrust_norm`` (0..1)."""
-        rate_sp = attitude_rate_setpoint(q, q_sp, self._att_p, self._yaw_weight, self._rate_max,
-                                         yaw_rate_ff_radps)
-        self.rate_setpoint_radps = rate_sp
-        prev = self._prev_rates if self._prev_rates is not None else rates_frd_radps
-        self._prev_rates = rates_frd_radps
-        j, kp, ki, kd, i_lim = self.vehicle.inertia_kgm2, self._kp, self._ki, self._kd, self._i_lim
+               yaw_rate_ff_radps: float, integrate: bool = True) -> Motors:
+        """Motor commands (0..1, PX4 quadx order) that track ``q_sp`` and collective
+        ``thrust_norm`` (0..1); ``integrate`` False on the ground (PX4's landed flag)."""
+        dt = self.dt_s
+        rates = [f.apply(w) for f, w in zip(self._gyro_lpf, rates_frd_radps)]
+        prev = self._prev_rates if self._prev_rates is not None else rates
+        self._prev_rates = tuple(rates)  # type: ignore[assignment]
+        accel = [f.apply((w - w0) / dt) for f, w, w0 in zip(self._dgyro_lpf, rates, prev)]
+        rate_sp = self.rate_setpoint_radps
+        kp, ki, kd, ff, i_lim = self._kp, self._ki, self._kd, self._ff, self._i_lim
         integral = self._integral
         torque = [0.0, 0.0, 0.0]
         for i in (0, 1, 2):
-            err = rate_sp[i] - rates_frd_radps[i]
+            err = rate_sp[i] - rates[i]
+            torque[i] = kp[i] * err + integral[i] - kd[i] * accel[i] + ff[i] * rate_sp[i]
             if integrate:
-                # PX4: weaken the integral for large rate errors (no bounce-back after a flip).
-                i_factor = 1.0 - (err / _I_FADE_RADPS) ** 2
-                if i_factor > 0.0:
-                    integral[i] = _clamp(integral[i] + i_factor * ki[i] * err * dt_s, i_lim[i])
-            else:
-                integral[i] = 0.0
-            rate_dot = (rates_frd_radps[i] - prev[i]) / dt_s
-            torque[i] = j[i] * (kp[i] * err + integral[i] - kd[i] * rate_dot)
-        return mix_quad_x(self.vehicle, thrust_norm * self.vehicle.thrust_max_n, torque)
+                if self._sat_pos[i]:
+                    err = min(err, 0.0)
+                if self._sat_neg[i]:
+                    err = max(err, 0.0)
+                i_factor = max(0.0, 1.0 - (err / _I_FADE_RADPS) ** 2)
+                value = integral[i] + i_factor * ki[i] * err * dt
+                if math.isfinite(value):
+                    integral[i] = _clamp(value, i_lim[i])
+        torque[2] = self._yaw_tq_lpf.apply(torque[2])
+        torque = [t if math.isfinite(t) else 0.0 for t in torque]
+        motors = allocate(thrust_norm, (torque[0], torque[1], torque[2]))
+        achieved = allocated_torque(motors)
+        missing = [t - a for t, a in zip(torque, achieved)]
+        saturated = sum(m * m for m in missing) >= 1e-6
+        self._sat_pos = [saturated and m > 1e-7 for m in missing]
+        self._sat_neg = [saturated and m < -1e-7 for m in missing]
+        self.rate_setpoint_radps = attitude_rate_setpoint(
+            q, q_sp, self._att_p, self.params.mc_yaw_weight, self._rate_max, yaw_rate_ff_radps)
+        return motors

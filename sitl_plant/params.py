@@ -15,7 +15,7 @@ from typing import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl_plant.vehicle import VehicleParams
+from sitl_plant.vehicle import INNER_LOOP_PARAM_RANGES, VehicleParams, px4_params_of
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
@@ -155,17 +155,26 @@ class ParamStore:
             value = float(value)
             if not math.isfinite(value):
                 raise ParamError(f"{spec.name}: value {value} is not finite")
-        if spec.min_value is not None and value < spec.min_value:
+        # REAL32 values arrive as float32: compare with the bounds as float32 too, as PX4 does
+        low = spec.min_value if spec.min_value is None or spec.param_type == INT32 \
+            else _float32(spec.min_value)
+        high = spec.max_value if spec.max_value is None or spec.param_type == INT32 \
+            else _float32(spec.max_value)
+        if low is not None and value < low:
             raise ParamError(f"{spec.name}: {value} is below the minimum {spec.min_value}")
-        if spec.max_value is not None and value > spec.max_value:
+        if high is not None and value > high:
             raise ParamError(f"{spec.name}: {value} is above the maximum {spec.max_value}")
         return value
+
+
+def _float32(value: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", value))[0]
 
 
 def parameter_specs(vehicle: VehicleParams, instance: int, scenario_names: list[str]) -> list[ParamSpec]:
     """The plant's parameter table: PX4 names and types, SIH physics, ArduPilot-style wind."""
     scenario_max = max(len(scenario_names) - 1, -1)
-    return [
+    return airframe_specs(vehicle) + [
         ParamSpec("MAV_SYS_ID", INT32, instance + 1, "MAVLink system id (takes effect at start)",
                   1, 250, read_only=True),
         ParamSpec("MAV_TYPE", INT32, mavlink.MAV_TYPE_QUADROTOR, "MAVLink vehicle type",
@@ -190,27 +199,6 @@ def parameter_specs(vehicle: VehicleParams, instance: int, scenario_names: list[
                   "Auto-disarm this long after landing, s (<= 0: never)", -1.0, 20.0),
         ParamSpec("COM_DISARM_PRFLT", REAL32, 10.0,
                   "Auto-disarm if armed this long without taking off, s (<= 0: never)", -1.0, 60.0),
-        ParamSpec("SIH_MASS", REAL32, vehicle.mass_kg, "Vehicle mass, kg", read_only=True),
-        ParamSpec("SIH_IXX", REAL32, vehicle.inertia_kgm2[0], "Inertia about x, kg m^2",
-                  read_only=True),
-        ParamSpec("SIH_IYY", REAL32, vehicle.inertia_kgm2[1], "Inertia about y, kg m^2",
-                  read_only=True),
-        ParamSpec("SIH_IZZ", REAL32, vehicle.inertia_kgm2[2], "Inertia about z, kg m^2",
-                  read_only=True),
-        ParamSpec("SIH_T_MAX", REAL32, vehicle.rotor_thrust_max_n, "Max thrust per rotor, N",
-                  read_only=True),
-        ParamSpec("SIH_Q_MAX", REAL32, vehicle.rotor_torque_max_nm, "Max torque per rotor, N m",
-                  read_only=True),
-        ParamSpec("SIH_L_ROLL", REAL32, vehicle.arm_length_m, "Roll arm length, m",
-                  read_only=True),
-        ParamSpec("SIH_L_PITCH", REAL32, vehicle.arm_length_m, "Pitch arm length, m",
-                  read_only=True),
-        ParamSpec("SIH_KDV", REAL32, vehicle.drag_linear_n_per_mps, "Linear drag, N/(m/s)",
-                  read_only=True),
-        ParamSpec("SIH_KDW", REAL32, vehicle.drag_rotational_nm_per_radps,
-                  "Rotational drag, N m/(rad/s)", read_only=True),
-        ParamSpec("SIH_T_TAU", REAL32, vehicle.motor_time_constant_s, "Motor time constant, s",
-                  read_only=True),
         ParamSpec("SIM_WIND_SPD", REAL32, 0.0, "Steady wind speed, m/s (N if SIM_WIND_ACTS=1)",
                   0.0, 50.0),
         ParamSpec("SIM_WIND_DIR", REAL32, 0.0,
@@ -227,6 +215,51 @@ def parameter_specs(vehicle: VehicleParams, instance: int, scenario_names: list[
                   "--scenario", -1, scenario_max),
     ]
 
+
+AIRFRAME_DESCRIPTIONS = {
+    "SIH_MASS": "Vehicle mass, kg", "SIH_IXX": "Inertia about x, kg m^2",
+    "SIH_IYY": "Inertia about y, kg m^2", "SIH_IZZ": "Inertia about z, kg m^2",
+    "SIH_T_MAX": "Max thrust per rotor, N", "SIH_Q_MAX": "Max torque per rotor, N m",
+    "SIH_L_ROLL": "Roll arm length, m", "SIH_L_PITCH": "Pitch arm length, m",
+    "SIH_KDV": "Linear drag, N/(m/s)", "SIH_KDW": "Rotational drag, N m/(rad/s)",
+    "SIH_T_TAU": "Motor time constant, s",
+    "MC_ROLL_P": "Roll attitude P, (rad/s)/rad", "MC_PITCH_P": "Pitch attitude P, (rad/s)/rad",
+    "MC_YAW_P": "Yaw attitude P, (rad/s)/rad", "MC_YAW_WEIGHT": "Yaw weight of the attitude error",
+    "MC_ROLLRATE_MAX": "Max roll rate setpoint, deg/s",
+    "MC_PITCHRATE_MAX": "Max pitch rate setpoint, deg/s",
+    "MC_YAWRATE_MAX": "Max yaw rate setpoint, deg/s",
+    "MC_YAW_TQ_CUTOFF": "Yaw torque low-pass cut-off, Hz (0: off)",
+    "IMU_GYRO_CUTOFF": "Gyro low-pass cut-off, Hz (0: off)",
+    "IMU_DGYRO_CUTOFF": "Gyro derivative (D term) low-pass cut-off, Hz (0: off)",
+}
+_RATE_TERMS = {"P": "P", "I": "I", "D": "D", "FF": "feed-forward", "K": "gain K (scales P, I, D)"}
+for _axis, _short in (("ROLL", "RR"), ("PITCH", "PR"), ("YAW", "YR")):
+    for _term, _what in _RATE_TERMS.items():
+        AIRFRAME_DESCRIPTIONS[f"MC_{_axis}RATE_{_term}"] = (
+            f"{_axis.capitalize()} rate {_what}, normalised torque per rad/s")
+    AIRFRAME_DESCRIPTIONS[f"MC_{_short}_INT_LIM"] = (
+        f"{_axis.capitalize()} rate integrator limit, normalised torque")
+
+
+def airframe_specs(vehicle: VehicleParams) -> list[ParamSpec]:
+    """SIH_* airframe values (set at start) and MC_* / IMU_* inner-loop gains (live, PX4's
+    ranges), with the vehicle's values as defaults."""
+    specs = []
+    for name, value in px4_params_of(vehicle).items():
+        if name.startswith("SIH_"):
+            specs.append(ParamSpec(name, REAL32, float(value), AIRFRAME_DESCRIPTIONS[name],
+                                   0.0, None, read_only=True))
+        else:
+            low, high = INNER_LOOP_PARAM_RANGES[name]
+            specs.append(ParamSpec(name, REAL32, float(value), AIRFRAME_DESCRIPTIONS[name],
+                                   low, high))
+    return specs
+
+
+#: Parameters whose change gives the plant new inner-loop gains at once.
+INNER_LOOP_PARAMS = frozenset(INNER_LOOP_PARAM_RANGES)
+#: Parameters of the vehicle itself, settable at start (``--param``) before the plant is built.
+VEHICLE_PARAMS = frozenset(AIRFRAME_DESCRIPTIONS)
 
 #: Parameters whose change rebuilds the wind from SIM_WIND_* at once.
 WIND_PARAMS = frozenset({"SIM_WIND_SPD", "SIM_WIND_DIR", "SIM_WIND_TURB", "SIM_GUST_SPD",

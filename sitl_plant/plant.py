@@ -4,8 +4,9 @@ Pure and fixed-step: no clock, no I/O, randomness only from the seed. The server
 ``command_*`` and ``advance(until_s)``; every physics step yields a :class:`GroundTruth` record.
 
 Per physics step (default 500 Hz): sample the wind at the step start → (in hold/land/take-off) the
-position controller makes an attitude setpoint → the inner loop makes rotor commands → RK4 over
-the step (rotor lag solved exactly) → ground contact. Wind components acting as a force add to the
+position controller makes an attitude setpoint → on an inner-loop tick (250 Hz, as PX4 SIH's) PX4's
+attitude and rate controllers and allocation make motor commands, held until the next tick →
+RK4 over the step (rotor lag solved exactly) → ground contact. Wind components acting as a force add to the
 external force (N, NED); those acting as an air velocity add to the air velocity (m/s, NED) that
 the drag sees; Dryden turbulence acting as a force becomes the drag force on a vehicle at rest.
 """
@@ -13,24 +14,24 @@ the drag sees; Dryden turbulence acting as a force becomes the drag force on a v
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from sitl_plant.dryden import DrydenTurbulence
 from sitl_plant.dynamics import PD, PE, PN, VD, VE, VN, QuadrotorDynamics, rest_on_ground
-from sitl_plant.inner_loop import AttitudeController
+from sitl_plant.inner_loop import INNER_LOOP_RATE_HZ, AttitudeController
 from sitl_plant.position_control import PositionController
 from sitl_plant.rotation import (QUAT_IDENTITY, Quat, Vec3, euler_from_quat, quat_from_euler,
                                  quat_from_yaw)
 from sitl_plant.scenario import Scenario
-from sitl_plant.vehicle import VehicleParams
+from sitl_plant.vehicle import AttitudeControlParams, VehicleParams
 from sitl_plant.wind import WindProcess
 
 _TAKEOFF_BRAKE_MPS2 = 1.0
-MIN_PHYSICS_RATE_HZ = 100.0
-"""Lowest physics (and inner-loop) rate: the default gains place poles at 50 rad/s; a 10° roll
-step overshoots 4 % at 200 Hz, 21 % at 100 Hz and limit-cycles below (sitl_plant.bench)."""
+MIN_PHYSICS_RATE_HZ = INNER_LOOP_RATE_HZ
+"""Lowest physics rate: the inner loop runs every ``round(rate / 250)`` physics steps, so at
+250 Hz (PX4 SIH's) whenever the physics rate is a multiple of 250 Hz (default 500 Hz)."""
 POSITION_CONTROL_RATE_HZ = 100.0
 """The plant's position controller runs at about this rate (PX4's runs on each local position
 estimate, ~100 Hz); the inner loop runs every physics step."""
@@ -117,7 +118,10 @@ class Plant:
         self.dt_s = 1.0 / physics_rate_hz
         self.ground_d_m = -ground_level_m  # NED down coordinate of the ground plane
         self._dyn = QuadrotorDynamics(vehicle, self.dt_s)
-        self._att = AttitudeController(vehicle)
+        self._inner_every = max(1, round(physics_rate_hz / INNER_LOOP_RATE_HZ))
+        self._inner_phase = 0
+        self._att = AttitudeController(vehicle.attitude_control, self._inner_every * self.dt_s)
+        self._cmd = (0.0, 0.0, 0.0, 0.0)
         self._pos = PositionController(vehicle)
         self._seeds = np.random.SeedSequence(seed)
         self._steps = 0
@@ -293,6 +297,11 @@ class Plant:
                 self._att.reset()
             self._mode = mode
 
+    def set_attitude_params(self, params: AttitudeControlParams) -> None:
+        """New inner-loop gains (MC_* parameters) from the next inner-loop tick on."""
+        self.vehicle = replace(self.vehicle, attitude_control=params)
+        self._att.set_params(params)
+
     # --- queries ----------------------------------------------------------------------------------
 
     @property
@@ -405,11 +414,16 @@ class Plant:
             self._pos_phase = (self._pos_phase + 1) % self._pos_every
         if mode == "off" or (mode == "land" and self._landed):
             self._att.reset()
-            cmd = (0.0, 0.0, 0.0, 0.0)
+            self._cmd = (0.0, 0.0, 0.0, 0.0)
+            self._inner_phase = 0
         else:
-            cmd = self._att.update(q, (x[10], x[11], x[12]), self._q_sp, self._thrust_sp,
-                                   self._yaw_rate_ff, dt, integrate=not self._landed)
-
+            if self._inner_phase == 0:
+                t_max = self.vehicle.rotor_thrust_max_n
+                u = self._att.update(q, (x[10], x[11], x[12]), self._q_sp, self._thrust_sp,
+                                     self._yaw_rate_ff, integrate=not self._landed)
+                self._cmd = (u[0] * t_max, u[1] * t_max, u[2] * t_max, u[3] * t_max)
+            self._inner_phase = (self._inner_phase + 1) % self._inner_every
+        cmd = self._cmd
         xn, rotors = self._dyn.step(x, self._rotors, cmd, force, air)
         self._landed = xn[PD] >= self.ground_d_m
         if self._landed:  # the ground holds it (a touchdown impulse is not reported)

@@ -21,14 +21,14 @@ import numpy as np
 
 from sitl_plant.groundtruth_log import GroundTruthLog
 from sitl_plant.impairment import ImpairmentConfig, LinkImpairment
-from sitl_plant.params import coerce_param_text, parameter_specs, parse_param_assignment
+from sitl_plant.params import (VEHICLE_PARAMS, coerce_param_text, parameter_specs,
+                               parse_param_assignment)
 from sitl_plant.plant import Plant
-from sitl_plant.scenario import list_scenarios, load_scenario
+from sitl_plant.scenario import list_scenarios, load_scenario, wind_from_params
 from sitl_plant.session import PlantSession, SessionConfig
 from sitl_plant.streams import LINK_GCS, LINK_OFFBOARD, LINKS
 from sitl_plant.telemetry import Home
-from sitl_plant.vehicle import load_vehicle
-from sitl_plant.wind import wind_from_params
+from sitl_plant.vehicle import load_vehicle, vehicle_with_params
 
 LOG_FLUSH_PERIOD_S = 0.5  # wall seconds
 MAX_CATCH_UP_WALL_S = 0.05  # a timer this late (wall) or less still sends every missed slot
@@ -138,20 +138,29 @@ class _Endpoint(asyncio.DatagramProtocol):
 
 
 def build_session(options: ServerOptions, *, unix_time_at_boot_s: float = 0.0) -> PlantSession:
-    """The plant and its session as ``options`` describe them (raises ValueError on bad options)."""
+    """The plant and its session as ``options`` describe them (raises ValueError on bad options).
+
+    ``--param`` assignments of the vehicle's own parameters (SIH_* airframe, MC_* / IMU_* inner
+    loop) make the vehicle before the plant is built; the others set the session's table."""
+    assignments = [parse_param_assignment(f"{name}={text}") for name, text in options.params]
+    names = list_scenarios()
     vehicle = load_vehicle(options.vehicle)
+    specs = {spec.name: spec for spec in parameter_specs(vehicle, options.instance, names)}
+    for name, _ in assignments:
+        if name not in specs:
+            raise ValueError(f"--param {name}: no such parameter")
+    vehicle = vehicle_with_params(vehicle, {
+        name: coerce_param_text(specs[name], text) for name, text in assignments
+        if name in VEHICLE_PARAMS})
     scenario = load_scenario(options.scenario)
     plant = Plant(vehicle, scenario, seed=options.seed, physics_rate_hz=options.physics_rate_hz)
     ports = options.ports
     host = options.remote_host
-    names = list_scenarios()
-    specs = {spec.name: spec for spec in parameter_specs(vehicle, options.instance, names)}
     overrides = []
-    for name, text in options.params:
-        name, text = parse_param_assignment(f"{name}={text}")
-        spec = specs.get(name)
-        if spec is None:
-            raise ValueError(f"--param {name}: no such parameter")
+    for name, text in assignments:
+        spec = specs[name]
+        if name in VEHICLE_PARAMS:
+            continue
         if spec.read_only and name != "MAV_SYS_ID":
             raise ValueError(f"--param {name}: fixed by the airframe; set it in a --vehicle file")
         overrides.append((name, coerce_param_text(spec, text)))

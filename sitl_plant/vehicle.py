@@ -8,6 +8,8 @@ naming the field.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -18,44 +20,112 @@ from sitl_plant.config import (ConfigError, check_fields, check_finite, check_no
                                dataclass_from_table, from_toml)
 
 GRAVITY_MPS2 = 9.80665  # PX4's CONSTANTS_ONE_G
+Vec3 = tuple[float, float, float]
 
 
 # --- controller gains ------------------------------------------------------------------------------
 
 
+INNER_LOOP_PARAM_RANGES: dict[str, tuple[float, float | None]] = {
+    "MC_ROLL_P": (0.0, 12.0), "MC_PITCH_P": (0.0, 12.0), "MC_YAW_P": (0.0, 5.0),
+    "MC_YAW_WEIGHT": (0.0, 1.0),
+    "MC_ROLLRATE_MAX": (0.0, 1800.0), "MC_PITCHRATE_MAX": (0.0, 1800.0),
+    "MC_YAWRATE_MAX": (0.0, 1800.0),
+    "MC_ROLLRATE_P": (0.01, 0.5), "MC_ROLLRATE_I": (0.0, None), "MC_ROLLRATE_D": (0.0, 0.01),
+    "MC_ROLLRATE_FF": (0.0, None), "MC_ROLLRATE_K": (0.01, 5.0), "MC_RR_INT_LIM": (0.0, None),
+    "MC_PITCHRATE_P": (0.01, 0.6), "MC_PITCHRATE_I": (0.0, None), "MC_PITCHRATE_D": (0.0, None),
+    "MC_PITCHRATE_FF": (0.0, None), "MC_PITCHRATE_K": (0.01, 5.0), "MC_PR_INT_LIM": (0.0, None),
+    "MC_YAWRATE_P": (0.0, 0.6), "MC_YAWRATE_I": (0.0, None), "MC_YAWRATE_D": (0.0, None),
+    "MC_YAWRATE_FF": (0.0, None), "MC_YAWRATE_K": (0.01, 5.0), "MC_YR_INT_LIM": (0.0, None),
+    "MC_YAW_TQ_CUTOFF": (0.0, 10.0), "IMU_GYRO_CUTOFF": (0.0, 1000.0),
+    "IMU_DGYRO_CUTOFF": (0.0, 1000.0),
+}
+"""PX4's ranges (min, max; None = no maximum) of the inner-loop parameters, from
+mc_att_control_params.c, mc_rate_control_params.c and the sensors module at PX4 a70a558."""
+
+
 @dataclass(frozen=True)
 class AttitudeControlParams:
-    """PX4-like attitude (P on quaternion error) and rate (PID) controller.
+    """PX4's attitude controller (mc_att_control), rate controller (mc_rate_control) and the gyro
+    filters in front of it (sensors), under PX4's parameter names lowercased; defaults are PX4's
+    at a70a558 (what PX4 SITL's SIH quadx flies with).
 
-    Gains act in angular-acceleration units and are multiplied by the inertia to give torque, so
-    they carry over to a vehicle of another size. Triples are (roll, pitch, yaw).
-    Defaults place the roll/pitch loop (attitude P, rate P, rate D and the 0.05 s motor lag,
-    characteristic τ s³ + (1 + D) s² + P_r s + P_r P_a) at a triple pole at 50 rad/s: a 10° step
-    reaches 90 % in about 0.12 s with about 1 % overshoot. Yaw: triple pole at 12 rad/s.
+    Units as PX4 has them: attitude P in (rad/s)/rad; rate limits in deg/s; rate P, I, D, FF give
+    a *normalised* torque (the control allocation turns ±1 into full differential thrust) per
+    rad/s, rad and rad/s² of rate error; K multiplies P, I and D (not FF, not the integrator
+    limits); cut-off frequencies in Hz (0 = no filter).
     """
 
-    attitude_p_per_s: tuple[float, float, float] = (16.7, 16.7, 4.0)
-    """Attitude error (rad) → rate setpoint (rad/s), as MC_ROLL_P/MC_PITCH_P/MC_YAW_P."""
-    yaw_weight: float = 0.4
-    """Share of yaw in the attitude error, 0..1 (MC_YAW_WEIGHT): tilt comes first."""
-    rate_max_degps: tuple[float, float, float] = (220.0, 220.0, 200.0)
-    """Rate setpoint limits, deg/s (MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX)."""
-    rate_p_per_s: tuple[float, float, float] = (375.0, 375.0, 21.6)
-    """Rate error (rad/s) → angular acceleration (rad/s²)."""
-    rate_i_per_s2: tuple[float, float, float] = (20.0, 20.0, 2.0)
-    """Integrated rate error (rad) → angular acceleration (rad/s²)."""
-    rate_d: tuple[float, float, float] = (6.5, 6.5, 0.8)
-    """Measured angular acceleration (rad/s²) → angular acceleration command, dimensionless."""
-    rate_integrator_limit_radps2: tuple[float, float, float] = (20.0, 20.0, 5.0)
-    """Bound of the integral term's contribution, rad/s²."""
+    mc_roll_p: float = 4.0
+    """Roll attitude error (rad) → roll-rate setpoint (rad/s)."""
+    mc_pitch_p: float = 4.0
+    mc_yaw_p: float = 2.8
+    mc_yaw_weight: float = 0.4
+    """Share of yaw in the attitude error, 0..1: tilt comes first."""
+    mc_rollrate_max: float = 220.0
+    """Rate setpoint limits, deg/s."""
+    mc_pitchrate_max: float = 220.0
+    mc_yawrate_max: float = 200.0
+    mc_rollrate_p: float = 0.15
+    mc_rollrate_i: float = 0.2
+    mc_rollrate_d: float = 0.003
+    mc_rollrate_ff: float = 0.0
+    mc_rollrate_k: float = 1.0
+    mc_rr_int_lim: float = 0.3
+    """Bound of the roll integrator, normalised torque."""
+    mc_pitchrate_p: float = 0.15
+    mc_pitchrate_i: float = 0.2
+    mc_pitchrate_d: float = 0.003
+    mc_pitchrate_ff: float = 0.0
+    mc_pitchrate_k: float = 1.0
+    mc_pr_int_lim: float = 0.3
+    mc_yawrate_p: float = 0.2
+    mc_yawrate_i: float = 0.1
+    mc_yawrate_d: float = 0.0
+    mc_yawrate_ff: float = 0.0
+    mc_yawrate_k: float = 1.0
+    mc_yr_int_lim: float = 0.3
+    mc_yaw_tq_cutoff: float = 2.0
+    """Low-pass on the yaw torque setpoint, Hz."""
+    imu_gyro_cutoff: float = 40.0
+    """Second-order Butterworth low-pass on the gyro that the rate loop uses, Hz."""
+    imu_dgyro_cutoff: float = 20.0
+    """First-order low-pass on the derivative of the filtered gyro (the D term), Hz."""
 
     def __post_init__(self) -> None:
-        check_fields(self, check_non_negative_triple, "attitude_p_per_s", "rate_p_per_s",
-                     "rate_i_per_s2", "rate_d", "rate_integrator_limit_radps2")
-        check_triple("rate_max_degps", self.rate_max_degps, check_positive)
-        check_finite("yaw_weight", self.yaw_weight)
-        if not 0.0 <= self.yaw_weight <= 1.0:
-            raise ConfigError(f"yaw_weight: must be within [0, 1], got {self.yaw_weight!r}")
+        for name, (low, high) in INNER_LOOP_PARAM_RANGES.items():
+            value = getattr(self, name.lower())
+            check_finite(name.lower(), value)
+            # a value that came as float32 (PARAM_SET) may sit just outside the decimal bound
+            slack = 2.0 ** -23 * max(abs(low), abs(high or 0.0))
+            if value < low - slack or (high is not None and value > high + slack):
+                bound = f"[{low:g}, {high:g}]" if high is not None else f">= {low:g}"
+                raise ConfigError(f"{name.lower()}: {value!r} is outside PX4's range {bound} "
+                                  f"({name})")
+
+    def px4_values(self) -> dict[str, float]:
+        """The parameters by their PX4 names."""
+        return {name: getattr(self, name.lower()) for name in INNER_LOOP_PARAM_RANGES}
+
+    @property
+    def attitude_p_per_s(self) -> Vec3:
+        return (self.mc_roll_p, self.mc_pitch_p, self.mc_yaw_p)
+
+    @property
+    def rate_max_radps(self) -> Vec3:
+        return tuple(math.radians(v) for v in (self.mc_rollrate_max, self.mc_pitchrate_max,
+                                               self.mc_yawrate_max))  # type: ignore[return-value]
+
+    def rate_gains(self) -> tuple[Vec3, Vec3, Vec3, Vec3, Vec3]:
+        """(K·P, K·I, K·D, FF, integrator limit) per axis (roll, pitch, yaw), as PX4's
+        MulticopterRateControl builds them."""
+        axes = (("rollrate", "rr"), ("pitchrate", "pr"), ("yawrate", "yr"))
+        k = [getattr(self, f"mc_{a}_k") for a, _ in axes]
+        return (tuple(ki * getattr(self, f"mc_{a}_p") for ki, (a, _) in zip(k, axes)),
+                tuple(ki * getattr(self, f"mc_{a}_i") for ki, (a, _) in zip(k, axes)),
+                tuple(ki * getattr(self, f"mc_{a}_d") for ki, (a, _) in zip(k, axes)),
+                tuple(getattr(self, f"mc_{a}_ff") for a, _ in axes),
+                tuple(getattr(self, f"mc_{s}_int_lim") for _, s in axes))  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -123,8 +193,10 @@ class VehicleParams:
     """Maximum thrust of one rotor (SIH_T_MAX)."""
     rotor_torque_max_nm: float = 0.1
     """Reaction torque of one rotor at maximum thrust (SIH_Q_MAX)."""
-    arm_length_m: float = 0.2
-    """Moment arm of each rotor about the roll and the pitch axis (SIH_L_ROLL, SIH_L_PITCH)."""
+    arm_roll_m: float = 0.2
+    """Moment arm of each rotor about the roll axis (SIH_L_ROLL)."""
+    arm_pitch_m: float = 0.2
+    """Moment arm of each rotor about the pitch axis (SIH_L_PITCH)."""
     drag_linear_n_per_mps: float = 1.0
     """Linear drag on the air-relative velocity (SIH_KDV)."""
     drag_quadratic_n_per_mps2: float = 0.0
@@ -144,7 +216,7 @@ class VehicleParams:
         if not isinstance(self.name, str):
             raise ConfigError(f"name: must be a string, got {self.name!r}")
         check_fields(self, check_positive, "mass_kg", "rotor_thrust_max_n", "rotor_torque_max_nm",
-                     "arm_length_m", "motor_time_constant_s", "gravity_mps2")
+                     "arm_roll_m", "arm_pitch_m", "motor_time_constant_s", "gravity_mps2")
         check_triple("inertia_kgm2", self.inertia_kgm2, check_positive)
         check_fields(self, check_non_negative, "drag_linear_n_per_mps",
                      "drag_quadratic_n_per_mps2", "drag_rotational_nm_per_radps")
@@ -165,6 +237,51 @@ class VehicleParams:
     def hover_thrust_norm(self) -> float:
         """Normalised collective thrust that balances the weight, m·g/(4·T_max) (MPC_THR_HOVER)."""
         return self.mass_kg * self.gravity_mps2 / self.thrust_max_n
+
+
+SIH_FIELDS = {
+    "SIH_MASS": "mass_kg", "SIH_T_MAX": "rotor_thrust_max_n", "SIH_Q_MAX": "rotor_torque_max_nm",
+    "SIH_L_ROLL": "arm_roll_m", "SIH_L_PITCH": "arm_pitch_m", "SIH_KDV": "drag_linear_n_per_mps",
+    "SIH_KDW": "drag_rotational_nm_per_radps", "SIH_T_TAU": "motor_time_constant_s",
+}
+"""PX4 SIH's airframe parameters and the VehicleParams field each one is."""
+SIH_INERTIA = ("SIH_IXX", "SIH_IYY", "SIH_IZZ")
+
+
+def px4_params_of(vehicle: VehicleParams) -> dict[str, float]:
+    """The vehicle's SIH_* airframe values and MC_*/IMU_* inner-loop gains by PX4 name."""
+    values = {name: getattr(vehicle, attr) for name, attr in SIH_FIELDS.items()}
+    values.update(zip(SIH_INERTIA, vehicle.inertia_kgm2))
+    values.update(vehicle.attitude_control.px4_values())
+    return values
+
+
+def vehicle_with_params(vehicle: VehicleParams, values: Mapping[str, float]) -> VehicleParams:
+    """``vehicle`` with SIH_* / MC_* / IMU_* parameters set by their PX4 names; ConfigError names
+    an unknown parameter or a value the vehicle cannot take."""
+    fields: dict[str, Any] = {}
+    gains: dict[str, float] = {}
+    inertia = list(vehicle.inertia_kgm2)
+    for name, value in values.items():
+        if name in SIH_FIELDS:
+            fields[SIH_FIELDS[name]] = float(value)
+        elif name in SIH_INERTIA:
+            inertia[SIH_INERTIA.index(name)] = float(value)
+        elif name in INNER_LOOP_PARAM_RANGES:
+            gains[name.lower()] = float(value)
+        else:
+            raise ConfigError(f"{name}: not an airframe or inner-loop parameter")
+    try:
+        attitude = dataclasses.replace(vehicle.attitude_control, **gains)
+        return dataclasses.replace(vehicle, inertia_kgm2=tuple(inertia),
+                                   attitude_control=attitude, **fields)
+    except ConfigError as exc:
+        names = {v: k for k, v in SIH_FIELDS.items()}
+        names.update({f"inertia_kgm2[{a}]": n for a, n in zip("xyz", SIH_INERTIA)})
+        field_name = str(exc).split(":")[0]
+        px4 = names.get(field_name) or (field_name.upper() if field_name.startswith(("mc_", "imu_"))
+                                        else field_name)
+        raise ConfigError(f"{px4}: {str(exc).split(': ', 1)[-1]}") from None
 
 
 def vehicle_from_dict(table: Mapping[str, Any]) -> VehicleParams:

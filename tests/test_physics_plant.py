@@ -21,8 +21,8 @@ def test_bundled_vehicle_is_px4_sih_quadx():
     v = VEHICLE
     assert (v.mass_kg, v.inertia_kgm2, v.rotor_thrust_max_n, v.rotor_torque_max_nm) == \
         (1.0, (0.025, 0.025, 0.030), 5.0, 0.1)
-    assert (v.arm_length_m, v.drag_linear_n_per_mps, v.drag_rotational_nm_per_radps,
-            v.motor_time_constant_s) == (0.2, 1.0, 0.025, 0.05)
+    assert (v.arm_roll_m, v.arm_pitch_m, v.drag_linear_n_per_mps, v.drag_rotational_nm_per_radps,
+            v.motor_time_constant_s) == (0.2, 0.2, 1.0, 0.025, 0.05)
     assert v == VehicleParams()  # the TOML and the dataclass defaults agree
 
 
@@ -167,10 +167,12 @@ def test_set_scenario_changes_the_wind_at_once_and_restarts_its_clock():
 def test_bad_vehicle_parameters_name_the_field():
     with pytest.raises(ConfigError, match="mass_kg"):
         dataclasses.replace(VEHICLE, mass_kg=-1.0)
-    with pytest.raises(ConfigError, match="rate_p_per_s"):
-        AttitudeControlParams(rate_p_per_s=(1.0, math.nan, 1.0))
-    with pytest.raises(ConfigError, match=r"attitude_control\.rate_d"):
-        vehicle_from_dict({"attitude_control": {"rate_d": [1.0, float("nan"), 1.0]}})
+    with pytest.raises(ConfigError, match="mc_rollrate_p"):
+        AttitudeControlParams(mc_rollrate_p=math.nan)
+    with pytest.raises(ConfigError, match=r"attitude_control\.mc_rollrate_d"):
+        vehicle_from_dict({"attitude_control": {"mc_rollrate_d": float("nan")}})
+    with pytest.raises(ConfigError, match=r"attitude_control\.rate_p_per_s: unknown field"):
+        vehicle_from_dict({"attitude_control": {"rate_p_per_s": [1.0, 1.0, 1.0]}})
     with pytest.raises(ConfigError, match="wingspan_m: unknown field"):
         vehicle_from_dict({"wingspan_m": 1.0})
     with pytest.raises(ConfigError, match="inertia_kgm2"):

@@ -1,4 +1,4 @@
-"""Quaternion helpers and the mixer under random inputs (hypothesis)."""
+"""Quaternion helpers and the allocation under random inputs (hypothesis)."""
 
 import math
 
@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sitl_plant.dynamics import rotor_wrench
-from sitl_plant.inner_loop import mix_quad_x
+from sitl_plant.allocation import allocate
 from sitl_plant.position_control import attitude_from_thrust
 from sitl_plant.rotation import (body_z_in_ned, euler_from_quat, quat_between, quat_conjugate,
                                  quat_from_euler, quat_from_rotmat, quat_multiply,
@@ -82,10 +82,11 @@ def test_attitude_from_thrust_points_the_thrust_axis(magnitude, tn, te, yaw):
 
 
 @settings(max_examples=300)
-@given(st.floats(-5.0, 30.0), st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.floats(-0.5, 0.5))
-def test_mixer_output_is_always_within_the_rotor_limits(thrust, mx, my, mz):
-    rotors = mix_quad_x(VEHICLE, thrust, (mx, my, mz))
-    assert all(0.0 <= f <= VEHICLE.rotor_thrust_max_n for f in rotors)
-    total, rx, ry, _ = rotor_wrench(VEHICLE, rotors)
+@given(st.floats(0.0, 1.0), st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.floats(-0.5, 0.5))
+def test_allocation_output_is_always_within_the_motor_limits(thrust, tx, ty, tz):
+    motors = allocate(thrust, (tx, ty, tz))
+    assert all(0.0 <= u <= 1.0 for u in motors)
+    total, rx, ry, _ = rotor_wrench(VEHICLE, tuple(u * VEHICLE.rotor_thrust_max_n
+                                                   for u in motors))
     # roll and pitch never come out with the wrong sign
-    assert rx * mx >= -1e-12 and ry * my >= -1e-12
+    assert rx * tx >= -1e-12 and ry * ty >= -1e-12

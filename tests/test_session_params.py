@@ -105,7 +105,7 @@ def test_sim_wind_spd_changes_the_wind_at_once():
 
 def test_scenario_parameter_loads_a_bundled_scenario():
     d = SessionDriver(make_session())
-    names = d.session._scenario_names
+    names = d.session.scenario_names
     index = names.index("breeze")
     _set(d, "SIM_WIND_SCEN", _int_as_float(index), INT32)
     d.run_until(0.1)
@@ -144,3 +144,39 @@ def test_gust_params_use_simulated_time():
     assert d.session.plant.wind_now[0][0] == pytest.approx(-0.5)  # from the north, 0.5 N
     d.run_until(2.7)
     assert np.allclose(d.session.plant.wind_now[0], 0.0)
+
+
+def test_mc_gains_are_px4_parameters_and_change_the_inner_loop_live():
+    d = SessionDriver(make_session())
+    d.gcs_heartbeat()
+    (roll_p,) = _read(d, "MC_ROLL_P")
+    assert roll_p.param_type == REAL32 and roll_p.param_value == pytest.approx(4.0)
+    (rate_d,) = _read(d, "MC_ROLLRATE_D")
+    assert rate_d.param_value == pytest.approx(0.003)
+    replies = _set(d, "MC_ROLL_P", 6.5, REAL32)
+    assert {lk for lk, _ in replies} == {"offboard", "gcs"}
+    assert d.session.plant.vehicle.attitude_control.mc_roll_p == pytest.approx(6.5)
+    # PX4's range: MC_ROLLRATE_P within [0.01, 0.5]; refused, the plant keeps its gain
+    replies = _set(d, "MC_ROLLRATE_P", 0.9, REAL32)
+    assert [m.param_value for _, m in replies] == [pytest.approx(0.15)]
+    assert d.session.plant.vehicle.attitude_control.mc_rollrate_p == pytest.approx(0.15)
+    text = "".join(m.text for m in d.messages("STATUSTEXT", link="gcs"))  # 50-char chunks
+    assert "Parameter rejected: MC_ROLLRATE_P" in text and "above the maximum 0.5" in text
+    # the bottom of PX4's range arrives as float32 and is taken
+    _set(d, "MC_ROLLRATE_P", 0.01, REAL32)
+    assert d.session.plant.vehicle.attitude_control.mc_rollrate_p == pytest.approx(0.01)
+
+
+def test_airframe_and_gains_given_at_start_make_the_vehicle():
+    from sitl_plant.server import ServerOptions, build_session
+    session = build_session(ServerOptions(params=(("SIH_MASS", "1.5"), ("MC_PITCH_P", "3.0"),
+                                                  ("SIH_IXX", "0.03"))))
+    vehicle = session.plant.vehicle
+    assert (vehicle.mass_kg, vehicle.inertia_kgm2[0]) == (1.5, 0.03)
+    assert vehicle.attitude_control.mc_pitch_p == 3.0
+    assert session.params.get("SIH_MASS") == 1.5
+    assert session.params.get("MPC_THR_HOVER") == pytest.approx(1.5 * 9.80665 / 20.0, abs=1e-6)
+    with pytest.raises(ValueError, match=r"MC_ROLLRATE_K: 9.0 is outside PX4's range"):
+        build_session(ServerOptions(params=(("MC_ROLLRATE_K", "9"),)))
+    with pytest.raises(ValueError, match="SIH_MASS: must be > 0"):
+        build_session(ServerOptions(params=(("SIH_MASS", "0"),)))

@@ -1,7 +1,8 @@
 """``sitl-plant``: run the simulated PX4 vehicle (default, or ``serve``), or ``bench`` the physics.
 
     sitl-plant [serve] [--instance I] [--speed-factor K] [--scenario NAME|FILE] ...
-    sitl-plant bench [...]            # sitl_plant.bench (physics benchmark)
+    sitl-plant bench [...]            # sitl_plant.bench (physics benchmark, step responses)
+    sitl-plant probe [--port P] ...   # sitl_plant.probe (attitude steps against any PX4 vehicle)
 """
 
 from __future__ import annotations
@@ -20,7 +21,9 @@ itself: the offboard-API link sends from UDP 14580+I to 14540+I, the ground-stat
 18570+I to 14550; both answer whoever talks to them. Once bound it prints one line
 "sitl-plant ready instance=.. sysid=.. offboard=HOST:P->HOST:P gcs=HOST:P->HOST:P speed=K".
 SIGINT/SIGTERM end it cleanly (the log is flushed and closed).
-Subcommands: "serve" (the default) and "bench" (physics benchmark: sitl-plant bench --help)."""
+Subcommands: "serve" (the default), "bench" (physics benchmark and the inner loop's step
+responses beside PX4's: sitl-plant bench --help) and "probe" (PX4's attitude step probe against
+any PX4 vehicle's offboard link: sitl-plant probe --help)."""
 
 
 def _home(text: str) -> Home:
@@ -131,6 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "bench":
         from sitl_plant.bench import main as bench_main
         return bench_main(argv[1:])
+    if argv and argv[0] == "probe":
+        from sitl_plant.probe import main as probe_main
+        return probe_main(argv[1:])
     if argv and argv[0] == "serve":
         argv = argv[1:]
     parser = build_parser()

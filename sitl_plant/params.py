@@ -155,14 +155,11 @@ class ParamStore:
             value = float(value)
             if not math.isfinite(value):
                 raise ParamError(f"{spec.name}: value {value} is not finite")
-        # REAL32 values arrive as float32: compare with the bounds as float32 too, as PX4 does
-        low = spec.min_value if spec.min_value is None or spec.param_type == INT32 \
-            else _float32(spec.min_value)
-        high = spec.max_value if spec.max_value is None or spec.param_type == INT32 \
-            else _float32(spec.max_value)
-        if low is not None and value < low:
+        # REAL32 values travel as float32: compare value and bounds as float32, as PX4 does
+        f32 = (lambda v: v) if spec.param_type == INT32 else _float32
+        if spec.min_value is not None and f32(value) < f32(spec.min_value):
             raise ParamError(f"{spec.name}: {value} is below the minimum {spec.min_value}")
-        if high is not None and value > high:
+        if spec.max_value is not None and f32(value) > f32(spec.max_value):
             raise ParamError(f"{spec.name}: {value} is above the maximum {spec.max_value}")
         return value
 

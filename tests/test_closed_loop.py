@@ -53,6 +53,9 @@ def rise_time_s(trace, goal, dt):
 @pytest.mark.parametrize("case", WIND_CASES)
 def test_paper_properties_hold_in_every_wind(profile, case):
     t = load_tuning(profile)
+    if t.attitude_time_constant_s > 0:   # the ideal plant has no attitude lag to model
+        t = dataclasses.replace(t, attitude_time_constant_s=0.0, latency_s=0.06,
+                                discretisation="euler")
     controller, xs, outs, u_prev = fly(t, "mpc", case)
     us = np.array([o.u for o in outs])
     before_gust = int(2.5 / t.control_dt_s)  # the step response; the gust case is judged on it too
@@ -75,7 +78,7 @@ def test_paper_properties_hold_in_every_wind(profile, case):
 
 
 def test_offset_free_removes_the_constant_wind_offset_and_plain_mpc_keeps_the_analytic_one():
-    t = Tuning()
+    t = Tuning(attitude_time_constant_s=0.0, latency_s=0.06, discretisation="euler")
     _, xs_free, outs_free, _ = fly(t, "mpc-offset-free", "constant", seconds=10.0)
     assert np.abs(xs_free[-1, :3] - GOAL[:3]).max() < 0.01
     wind_mps2 = np.full(3, 0.1) / t.mass_kg
@@ -95,7 +98,7 @@ def test_offset_free_removes_the_constant_wind_offset_and_plain_mpc_keeps_the_an
 
 @pytest.mark.parametrize("name", ["lqr", "pid"])
 def test_baselines_reach_the_goal_in_the_same_loop(name):
-    t = Tuning()
+    t = Tuning(attitude_time_constant_s=0.0, latency_s=0.06, discretisation="euler")
     _, xs, outs, _ = fly(t, name, "constant", seconds=10.0)
     us = np.array([o.u for o in outs])
     assert np.abs(xs[-1, :3] - GOAL[:3]).max() < (0.02 if name == "lqr" else 0.01)  # PID integrates the wind away

@@ -20,6 +20,11 @@ from companion.control.tuning import Tuning
 
 GOAL = np.array([1.0, 1.0, -1.0, 0.0, 0.0, 0.0])
 
+SIX_STATE = dataclasses.replace(Tuning(), attitude_time_constant_s=0.0, latency_s=0.06,
+                                discretisation="euler")
+"""The 6-state formulation whose latency compensation these tests check (a delayed linear
+plant: no attitude lag to model)."""
+
 
 @pytest.fixture(autouse=True, scope="module")
 def _cache(tmp_path_factory):
@@ -30,7 +35,7 @@ def _cache(tmp_path_factory):
 
 def test_first_move_is_the_lqr_law_on_the_state_carried_over_the_latency():
     t = dataclasses.replace(
-        Tuning(), control_dt_s=0.1, terminal_set="none", pos_abs_max_m=1e6, vel_abs_max_mps=1e6,
+        SIX_STATE, control_dt_s=0.1, terminal_set="none", pos_abs_max_m=1e6, vel_abs_max_mps=1e6,
         tilt_abs_max_deg=60.0, dc_abs_max_n=1e6, rotor_thrust_max_n=50.0, tilt_rate_max_degps=1e8,
         dc_rate_max_nps=1e8, osqp_eps_abs=1e-9, osqp_eps_rel=1e-9, osqp_max_iter=200000,
         osqp_polish=True, time_budget_s=5.0, horizon_steps=30, latency_s=0.07)
@@ -70,8 +75,8 @@ def fly_laggy(tuning: Tuning, name: str, seconds: float = 8.0, tau_s: float = 0.
 
 @pytest.mark.parametrize("name", ["mpc", "mpc-offset-free", "lqr"])
 def test_without_compensation_the_default_costs_limit_cycle_and_with_it_they_settle(name):
-    _, tilts_raw = fly_laggy(dataclasses.replace(Tuning(), latency_s=0.0), name)
-    x, tilts = fly_laggy(Tuning(), name)
+    _, tilts_raw = fly_laggy(dataclasses.replace(SIX_STATE, latency_s=0.0), name)
+    x, tilts = fly_laggy(SIX_STATE, name)
     tail = len(tilts) // 2
     assert tilts_raw[tail:].std(axis=0).max() > 5.0  # a sustained roll/pitch oscillation
     assert tilts[tail:].std(axis=0).max() < 0.5
@@ -85,7 +90,7 @@ def test_the_observer_does_not_mistake_the_latency_for_a_disturbance():
     from companion.control.observer import DisturbanceObserver
 
     def peak_spurious_estimate(latency_model_s: float) -> float:
-        t = dataclasses.replace(Tuning(), latency_s=latency_model_s)
+        t = dataclasses.replace(SIX_STATE, latency_s=latency_model_s)
         obs = DisturbanceObserver(t)
         lat, dt = 0.03, t.control_dt_s   # the plant's true latency, within one period
         early, late = linear_model(t.mass_kg, lat, "zoh"), linear_model(t.mass_kg, dt - lat, "zoh")

@@ -25,9 +25,15 @@ def _cache(tmp_path_factory):
         yield
 
 
+SIX_STATE = dataclasses.replace(Tuning(), attitude_time_constant_s=0.0, latency_s=0.06,
+                                discretisation="euler")
+"""The paper's 6-state formulation with the default costs (the default profile before it had
+the attitude in its model): the tests that fly the ideal linear plant use it."""
+
+
 def unconstrained(**changes) -> Tuning:
     return dataclasses.replace(
-        Tuning(), control_dt_s=0.1, terminal_set="none", pos_abs_max_m=1e6, vel_abs_max_mps=1e6,
+        SIX_STATE, control_dt_s=0.1, terminal_set="none", pos_abs_max_m=1e6, vel_abs_max_mps=1e6,
         tilt_abs_max_deg=60.0, dc_abs_max_n=1e6, rotor_thrust_max_n=50.0, tilt_rate_max_degps=1e8,
         dc_rate_max_nps=1e8, osqp_eps_abs=1e-9, osqp_eps_rel=1e-9, osqp_max_iter=200000,
         osqp_polish=True, time_budget_s=5.0, latency_s=0.0, **changes)
@@ -50,6 +56,26 @@ def test_unconstrained_first_move_is_minus_k_x(horizon):
         np.testing.assert_allclose(out.predicted_x[0], x, atol=1e-7)
 
 
+def test_unconstrained_first_move_with_the_attitude_model_is_minus_k_x():
+    """The 8-state model: the first move is the textbook LQR law on (x, the attitude that the
+    lag gives from the last setpoint), from scipy's DARE."""
+    from companion.control.model import attitude_lag, attitude_model
+    t = unconstrained(horizon_steps=10, attitude_time_constant_s=0.15, discretisation="zoh")
+    model = attitude_model(t.mass_kg, t.ts_s, t.attitude_time_constant_s)
+    q = np.zeros((8, 8))
+    q[:6, :6] = t.q
+    p = solve_discrete_are(model.a, model.b, q, t.r)
+    k = np.linalg.solve(t.r + model.b.T @ p @ model.b, model.b.T @ p @ model.a)
+    mpc = MpcController(t)
+    assert mpc.nx == 8
+    rng = np.random.default_rng(8)
+    x, u_prev = rng.normal(0, 0.05, 6), np.array([0.02, -0.03, 0.1])
+    attitude, _ = attitude_lag(np.zeros(2), u_prev[:2], t.control_dt_s, 0.15)
+    out = mpc.step(x, np.zeros(6), u_prev)
+    assert out.status == "optimal"
+    np.testing.assert_allclose(out.u, -k @ np.r_[x, attitude], atol=1e-5)
+
+
 def test_reference_preview_and_tracking_of_a_moving_reference():
     t = unconstrained(horizon_steps=10)
     mpc = MpcController(t)
@@ -59,7 +85,7 @@ def test_reference_preview_and_tracking_of_a_moving_reference():
     moving = mpc.step(np.zeros(6), ramp, np.zeros(3))
     assert np.allclose(still, 0, atol=1e-6)
     assert moving.u[1] < -1e-3  # nose down to follow the reference going north
-    assert moving.predicted_x.shape == (11, 6)
+    assert moving.predicted_x.shape == (11, mpc.nx)
 
 
 def test_far_reference_is_pulled_in_and_flown_at_full_rate():
@@ -149,7 +175,7 @@ def test_velocity_bound_is_met_when_feasible_with_the_scaled_slacks(name, eps_re
     |v| <= 2 m/s bound on a long flight that saturates it, to OSQP's tolerance: within 1 cm/s
     at eps_rel = 1e-4 (Euler model, ZOH plant), 2 cm/s at the default 1e-3 (primal residuals
     up to ~1e-3 of the largest row, the 6 N of dc)."""
-    t = dataclasses.replace(Tuning(), latency_s=0.0, time_budget_s=1.0, osqp_eps_rel=eps_rel)
+    t = dataclasses.replace(SIX_STATE, latency_s=0.0, time_budget_s=1.0, osqp_eps_rel=eps_rel)
     mpc = make_controller(name, t)
     plant = linear_model(t.mass_kg, t.control_dt_s, "zoh")
     x, u, flown, predicted = np.zeros(6), np.zeros(3), 0.0, 0.0
@@ -166,7 +192,7 @@ def test_velocity_bound_is_met_when_feasible_with_the_scaled_slacks(name, eps_re
 
 def test_warm_started_solution_equals_a_cold_start():
     """After a saturated transient, the warm-started step and a fresh controller agree."""
-    t = dataclasses.replace(Tuning(), osqp_eps_abs=1e-6, osqp_eps_rel=1e-6, osqp_max_iter=100000, time_budget_s=5.0)
+    t = dataclasses.replace(SIX_STATE, osqp_eps_abs=1e-6, osqp_eps_rel=1e-6, osqp_max_iter=100000, time_budget_s=5.0)
     warm = MpcController(t)
     plant = linear_model(t.mass_kg, t.control_dt_s, "zoh")
     goal = np.array([1.0, 1.0, -1.0, 0, 0, 0])
@@ -195,7 +221,8 @@ def test_a_step_far_from_home_is_the_step_at_home(name):
     for _ in range(5):  # a few warm-started steps, through the observer too
         a, b = home.step(x, goal, u_home), far.step(x + away, goal + away, u_far)
         np.testing.assert_allclose(a.u, b.u, atol=1e-6)
-        np.testing.assert_allclose(a.predicted_x + away, b.predicted_x, atol=1e-6)
+        shift = np.r_[away, np.zeros(a.predicted_x.shape[1] - 6)]   # 8 states: roll, pitch too
+        np.testing.assert_allclose(a.predicted_x + shift, b.predicted_x, atol=1e-6)
         u_home, u_far = a.u, b.u
 
 

@@ -85,6 +85,45 @@ def linear_model(mass_kg: float, dt_s: float, method: Discretisation = "euler") 
     return LinearModel(a=a, b=b, bd=bd, dt_s=float(dt_s), mass_kg=float(mass_kg), method=method)
 
 
+ATTITUDE_STATE_SIZE = STATE_SIZE + 2
+"""The 6 states and the vehicle's actual roll and pitch (rad), when the model has its attitude."""
+
+
+def attitude_model(mass_kg: float, dt_s: float, time_constant_s: float) -> LinearModel:
+    """Eq. (1) with the attitude loop in it, exact zero-order hold over ``dt_s``: state
+    ``(pos, vel, roll_rad, pitch_rad)``, the input's roll and pitch now setpoints that the
+    vehicle's attitude follows as a first-order lag, ``d roll/dt = (roll_sp - roll) / tau``;
+    the acceleration comes from the actual attitude."""
+    if not time_constant_s > 0.0:
+        raise ValueError(f"time_constant_s must be > 0, got {time_constant_s!r}")
+    ac6, bc6, bdc6 = continuous_matrices(mass_kg)
+    n = ATTITUDE_STATE_SIZE
+    ac = np.zeros((n, n))
+    ac[:6, :6] = ac6
+    ac[4, 6] = bc6[4, 0]  # roll -> east
+    ac[3, 7] = bc6[3, 1]  # pitch -> north
+    ac[6, 6] = ac[7, 7] = -1.0 / time_constant_s
+    bc = np.zeros((n, INPUT_SIZE))
+    bc[5, 2] = bc6[5, 2]
+    bc[6, 0] = bc[7, 1] = 1.0 / time_constant_s
+    bdc = np.zeros((n, 3))
+    bdc[:6] = bdc6
+    a, b = discretise(ac, bc, dt_s, "zoh")
+    _, bd = discretise(ac, bdc, dt_s, "zoh")
+    return LinearModel(a=a, b=b, bd=bd, dt_s=float(dt_s), mass_kg=float(mass_kg), method="zoh")
+
+
+def attitude_lag(attitude_rad: np.ndarray, setpoint_rad: np.ndarray, dt_s: float,
+                 time_constant_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The first-order attitude response over ``dt_s`` to a held setpoint: (the attitude at
+    the end, its mean over the interval), rad."""
+    attitude_rad, setpoint_rad = np.asarray(attitude_rad, float), np.asarray(setpoint_rad, float)
+    decay = np.exp(-dt_s / time_constant_s)
+    end = setpoint_rad + (attitude_rad - setpoint_rad) * decay
+    mean = setpoint_rad + (attitude_rad - setpoint_rad) * time_constant_s / dt_s * (1.0 - decay)
+    return end, mean
+
+
 def step(model: LinearModel, x: np.ndarray, u: np.ndarray, d_mps2: np.ndarray | None = None) -> np.ndarray:
     """One step of the discrete model from ``x`` with input ``u`` and disturbance ``d_mps2``."""
     x_next = model.a @ np.asarray(x, float) + model.b @ np.asarray(u, float)

@@ -28,7 +28,9 @@ from companion.control.interface import (ControlOutput, check_step_inputs, first
                                    reference_rows)
 from companion.control.invariant import (Polytope, cached_maximal_invariant_set, closed_loop_constraints, lqr,
                                  InvariantSetError)
-from companion.control.model import INPUT_SIZE as NU, STATE_SIZE as NX, latency_predictor, linear_model, predict_over_latency
+from companion.control.model import (INPUT_SIZE as NU, STATE_SIZE as NX6, attitude_lag,
+                                     attitude_model, latency_predictor, linear_model,
+                                     predict_over_latency)
 from companion.control.observer import DisturbanceObserver, TargetCalculator
 from companion.control.tuning import Tuning, TuningError, field_path
 
@@ -72,10 +74,19 @@ class MpcController:
         self.tuning = tuning
         self.offset_free = offset_free
         self.horizon = n = tuning.horizon_steps
-        self.model = linear_model(tuning.mass_kg, tuning.ts_s, tuning.discretisation)
+        self.position_model = linear_model(tuning.mass_kg, tuning.ts_s, tuning.discretisation)
+        tau = tuning.attitude_time_constant_s
+        self.with_attitude = tau > 0.0
+        self.model = attitude_model(tuning.mass_kg, tuning.ts_s, tau) if self.with_attitude \
+            else self.position_model
+        self.nx = self.model.a.shape[0]
+        extra = self.nx - NX6     # roll and pitch: bounded by the tilt limit, not weighted
+        self._q_full = np.block([[tuning.q, np.zeros((NX6, extra))],
+                                 [np.zeros((extra, NX6)), np.zeros((extra, extra))]])
+        self._x_max = np.concatenate([tuning.x_max, np.full(extra, tuning.u_max[0])])
         self._latency = latency_predictor(tuning.mass_kg, tuning.latency_s)
         try:
-            self.lqr = lqr(self.model.a, self.model.b, tuning.q, tuning.r)
+            self.lqr = lqr(self.model.a, self.model.b, self._q_full, tuning.r)
             control_model = linear_model(tuning.mass_kg, tuning.control_dt_s, tuning.discretisation)
             self._fallback_k = lqr(control_model.a, control_model.b, tuning.q, tuning.r).k
         except ValueError as exc:
@@ -83,14 +94,14 @@ class MpcController:
         self.terminal_set: Polytope | None = None
         if tuning.terminal_set != "none":
             f_mat, f_vec = closed_loop_constraints(
-                self.lqr.k, self.lqr.a_cl, tuning.x_max, tuning.u_min, tuning.u_max,
+                self.lqr.k, self.lqr.a_cl, self._x_max, tuning.u_min, tuning.u_max,
                 tuning.u_rate_max_per_s * tuning.ts_s)  # the box, as the QP's predicted moves
             try:
                 self.terminal_set = cached_maximal_invariant_set(self.lqr.a_cl, f_mat, f_vec)
             except InvariantSetError as exc:
                 raise TuningError(f"{field_path('terminal_set')}: {exc}") from None
         self._observer = DisturbanceObserver(tuning) if offset_free else None
-        self._targets = TargetCalculator(self.model)
+        self._targets = TargetCalculator(self.position_model)
         self._build()
         if self.terminal_set is not None and tuning.terminal_set == "hard":
             self._check_terminal_reachable()
@@ -98,14 +109,14 @@ class MpcController:
 
     # -- problem layout ------------------------------------------------------------------------
     def _build(self) -> None:
-        t, n = self.tuning, self.horizon
+        t, n, NX = self.tuning, self.horizon, self.nx
         a, b = self.model.a, self.model.b
         self._iu = NX * (n + 1)
         self._is = self._iu + NU * n
         self._it = self._is + n
         nz = self._it + 1
         # cost
-        q, r, p = t.q, t.r, self.lqr.p
+        q, r, p = self._q_full, t.r, self.lqr.p
         blocks = [q] * n + [p] + [r] * n
         # slack variables in units where their exact penalty is SLACK_COST: slack = unit * variable
         unit = np.r_[np.full(n, SLACK_COST / t.state_slack_penalty), SLACK_COST / t.terminal_slack_penalty]
@@ -153,8 +164,8 @@ class MpcController:
         slack_cols = sp.csr_matrix((np.full(NX * n, unit[0]), (np.arange(NX * n), self._is + np.repeat(np.arange(n), NX))),
                                    shape=(NX * n, nz))
         self._row_soft = sum(m.shape[0] for m in rows)
-        add(xs + slack_cols, np.tile(-t.x_max, n), _INF)
-        add(xs - slack_cols, -_INF, np.tile(t.x_max, n))
+        add(xs + slack_cols, np.tile(-self._x_max, n), _INF)
+        add(xs - slack_cols, -_INF, np.tile(self._x_max, n))
         # slack signs; s_T's upper bound is 0 for a hard terminal set
         self._row_slack = sum(m.shape[0] for m in rows)
         add(sel(self._is, n + 1), 0.0, _INF)
@@ -190,8 +201,8 @@ class MpcController:
 
     def _cache_step_constants(self) -> None:
         """Per-step constants and views, so ``step`` does no more than it must."""
-        t, n = self.tuning, self.horizon
-        self._q_mat, self._r_mat, self._p_inf = t.q, t.r, self.lqr.p
+        t, n, NX = self.tuning, self.horizon, self.nx
+        self._q_mat, self._r_mat, self._p_inf = self._q_full, t.r, self.lqr.p
         self._neg_k = -self.lqr.k
         self._du_ts = t.u_rate_max_per_s * t.ts_s
         self._dyn_l = self._l[NX:NX * (n + 1)].reshape(n, NX)  # views: one write fills every stage
@@ -219,7 +230,7 @@ class MpcController:
         """Load one step's vectors. The QP's positions are relative to ``x0``'s (the model is
         translation invariant; only the position bounds move), so OSQP's relative tolerances
         mean the same 1 m from home as 500 m from it."""
-        n = self.horizon
+        n, NX = self.horizon, self.nx
         self._origin = origin = x0[:3].copy()
         x0 = np.concatenate([np.zeros(3), x0[3:]])
         x_s = x_s.copy()
@@ -256,6 +267,8 @@ class MpcController:
         """Forget the observer estimate and the warm start."""
         if self._observer is not None:
             self._observer.reset()
+        self._attitude = np.zeros(2)
+        """Roll and pitch (rad) as of when the next setpoint takes effect (attitude model)."""
         self._last_solution: tuple[np.ndarray, np.ndarray] | None = None
         self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._l.size))
 
@@ -268,20 +281,32 @@ class MpcController:
 
     def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
         """Solve the CFTOC towards ``reference`` (rows at ``t + k ts_s``) from ``x`` carried over
-        ``tuning.latency_s`` (the observer sees the measurement itself)."""
+        ``tuning.latency_s`` (the observer sees the measurement itself). With the attitude in
+        the model, the vehicle's roll and pitch are the lag's response to the setpoints sent
+        (``u_prev`` the one of the period that just ended), as of when the new one takes effect."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
         n = self.horizon
         rows = reference_rows(reference, n + 1).copy()
         reach = self.tuning.reference_distance_max_m
         rows[:, :3] = x[:3] + np.clip(rows[:, :3] - x[:3], -reach, reach)
+        acting = u_prev
+        if self.with_attitude:
+            self._attitude, mean = attitude_lag(self._attitude, u_prev[:2],
+                                                self.tuning.control_dt_s,
+                                                self.tuning.attitude_time_constant_s)
+            acting = np.array([mean[0], mean[1], u_prev[2]])
         d = np.zeros(3)
         if self._observer is not None:
-            self._observer.update(x, u_prev)
+            self._observer.update(x, acting)
             d = self._observer.disturbance_mps2
             x_s, u_s = self._targets.targets(rows, d)
         else:
             x_s, u_s = rows, self._no_targets
-        x = predict_over_latency(self._latency, x, u_prev, d)
+        x = predict_over_latency(self._latency, x, acting, d)
+        x_pos = x
+        if self.with_attitude:
+            x = np.concatenate([x, self._attitude])
+            x_s = np.hstack([x_s, u_s[:, :2]])     # at rest the attitude is its setpoint
         disturbance = d.copy() if self._observer is not None else None
         lo, hi = first_move_bounds(u_prev, self.tuning)
         self._set_vectors(x, (lo, hi), x_s, u_s, d)
@@ -300,10 +325,10 @@ class MpcController:
                 status_val, iterations = res.info.status_val, iterations + res.info.iter
                 relaxed = True
         except Exception as exc:  # OSQP raises on internal errors: never let them reach the loop
-            return self._fallback(x, x_s, u_s, u_prev, f"solver error {exc!r}", 0, disturbance)
+            return self._fallback(x_pos, x_s, u_s, u_prev, f"solver error {exc!r}", 0, disturbance)
         if status_val not in (_S.OSQP_SOLVED, _S.OSQP_SOLVED_INACCURATE) or res.x is None \
                 or not np.all(np.isfinite(res.x)):
-            return self._fallback(x, x_s, u_s, u_prev, res.info.status, iterations, disturbance)
+            return self._fallback(x_pos, x_s, u_s, u_prev, res.info.status, iterations, disturbance)
         self._last_solution = (res.x.copy(), res.y.copy())
         u = limit_thrust_for_tilt(np.clip(res.x[self._iu:self._iu + NU], lo, hi), self.tuning)
         status = "optimal" if status_val == _S.OSQP_SOLVED else "optimal-inaccurate"
@@ -315,7 +340,8 @@ class MpcController:
 
     def _predicted_states(self, z: np.ndarray) -> np.ndarray:
         """x_0 .. x_N of a solution, in NED (the QP's positions are relative to x_0)."""
-        states = z[:NX * (self.horizon + 1)].reshape(self.horizon + 1, NX).copy()
+        nx = self.nx
+        states = z[:nx * (self.horizon + 1)].reshape(self.horizon + 1, nx).copy()
         states[:, :3] += self._origin
         return states
 
@@ -327,7 +353,7 @@ class MpcController:
         return res
 
     def _fallback(self, x, x_s, u_s, u_prev, reason: str, iterations: int, disturbance) -> ControlOutput:
-        u = saturated_lqr(self._fallback_k, x, x_s[0], u_s[0], u_prev, self.tuning)
+        u = saturated_lqr(self._fallback_k, x, x_s[0, :NX6], u_s[0], u_prev, self.tuning)
         return ControlOutput(u=u, status=f"fallback: {reason}", fallback=True, iterations=int(iterations),
                              predicted_x=None, disturbance_mps2=disturbance)
 
@@ -342,9 +368,11 @@ class MpcController:
         from hover at rest 1 m from the reference on every axis (all eight sign combinations)."""
         try:
             for signs in np.ndindex(2, 2, 2):
-                x0 = np.concatenate([REACHABILITY_STEP_M * (2 * np.array(signs) - 1), np.zeros(3)])
+                x0 = np.concatenate([REACHABILITY_STEP_M * (2 * np.array(signs) - 1),
+                                     np.zeros(self.nx - 3)])
                 self._set_vectors(x0, first_move_bounds(np.zeros(NU), self.tuning),
-                                  np.zeros((self.horizon + 1, NX)), self._no_targets, np.zeros(3))
+                                  np.zeros((self.horizon + 1, self.nx)), self._no_targets,
+                                  np.zeros(3))
                 res = self._solve()
                 if res.info.status_val in (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE):
                     raise TuningError(

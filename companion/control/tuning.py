@@ -60,13 +60,20 @@ class Tuning:
     """Prediction step of the MPC (s); the paper's Ts."""
     control_dt_s: float = 0.05
     """Period at which ``Controller.step`` is called (s); observers are discretised with it."""
-    discretisation: str = "euler"
+    discretisation: str = "zoh"
     """``"euler"`` (the paper) or ``"zoh"`` (exact zero-order hold)."""
-    latency_s: float = 0.06
+    latency_s: float = 0.1
     """Delay from the measured state to the attitude setpoint taking effect (s): telemetry age
     plus the inner loop's lag. The MPC and the LQR predict the measured state forward by it
     (exact model, last applied input, disturbance estimate) before deciding; 0 is the paper's
     ideal attitude loop. Over a real link, 0 makes the default costs limit-cycle."""
+    attitude_time_constant_s: float = 0.15
+    """First-order time constant of the vehicle's roll and pitch following their setpoints (s),
+    after ``latency_s``. > 0 adds roll and pitch to the MPC's state (an 8-state model, exact
+    zero-order hold whatever ``discretisation`` says), with the DARE terminal cost and the
+    terminal set computed for it; 0 is the paper's 6-state model (attitude at once). The
+    default, with ``latency_s`` = 0.1, is the first-order-plus-delay fit of PX4 SITL's recorded
+    attitude steps (L 0.095-0.098 s, tau 0.153-0.155 s over three runs, docs/control.md)."""
 
     # [mpc]
     horizon_steps: int = 20
@@ -227,7 +234,7 @@ class Tuning:
 # Which TOML table each field lives in.
 _TABLES: dict[str, tuple[str, ...]] = {
     "vehicle": ("mass_kg", "rotor_count", "rotor_thrust_max_n", "thrust_usable_fraction"),
-    "model": ("ts_s", "control_dt_s", "discretisation", "latency_s"),
+    "model": ("ts_s", "control_dt_s", "discretisation", "latency_s", "attitude_time_constant_s"),
     "mpc": ("horizon_steps", "state_cost_q", "input_cost_r", "terminal_set",
             "state_slack_penalty", "terminal_slack_penalty", "reference_distance_max_m"),
     "limits": ("pos_abs_max_m", "vel_abs_max_mps", "tilt_abs_max_deg", "dc_abs_max_n",
@@ -261,7 +268,7 @@ def _validate(t: Tuning) -> None:
                 "observer_disturbance_rate_mps3", "time_budget_s", "osqp_eps_abs", "osqp_eps_rel",
                 "osqp_rho", "pid_tilt_max_deg", "pid_xy_vel_max_mps", "pid_z_vel_max_up_mps",
                 "pid_z_vel_max_down_mps")
-    non_negative = ("latency_s", "pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
+    non_negative = ("latency_s", "attitude_time_constant_s", "pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
                     "pid_xy_vel_d", "pid_z_pos_p_per_s", "pid_z_vel_p_per_s",
                     "pid_z_vel_i_per_s2", "pid_z_vel_d")
     for name in positive + non_negative:

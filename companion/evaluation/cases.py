@@ -33,15 +33,24 @@ class Case:
     kind: str
     """"step" (the paper's step), "hover" (disturbance rejection) or "waypoints"."""
     description: str
+    plant_params: tuple[str, ...] = ()
+    """``--param NAME=VALUE`` for the plant: the vehicle the case flies."""
 
+
+PAPER_VEHICLE = ("MC_ROLL_P=12", "MC_PITCH_P=12", "MC_ROLLRATE_P=0.5", "MC_PITCHRATE_P=0.5",
+                 "MC_ROLLRATE_D=0.01", "MC_PITCHRATE_D=0.01")
+"""The paper's model takes the attitude as set at once: its cases fly the plant with PX4's
+roll and pitch gains at the top of PX4's ranges (a ±10° step: t63 112 ms, t90 142 ms, against
+263 / 416 ms with PX4's defaults; sitl-plant bench). On PX4's default gains the paper profile's
+6-state model limit-cycles, as it does on PX4 SITL."""
 
 CASES: dict[str, Case] = {c.name: c for c in (
     Case("paper-constant", "paper-constant", "paper", "paper", True, "step",
-         "the paper's steady wind: 0.1 N force on north, east and up"),
+         "the paper's steady wind: 0.1 N force on north, east and up", PAPER_VEHICLE),
     Case("paper-gust", "paper-gust", "paper", "paper", True, "step",
-         "the paper's gust: 0.5 N square wave on north, east and up, 2.5–3.0 s"),
+         "the paper's gust: 0.5 N square wave on north, east and up, 2.5–3.0 s", PAPER_VEHICLE),
     Case("paper-gaussian", "paper-gaussian", "paper", "paper", True, "step",
-         "the paper's erratic wind: zero-mean Gaussian force, σ = 0.1 N per axis"),
+         "the paper's erratic wind: zero-mean Gaussian force, σ = 0.1 N per axis", PAPER_VEHICLE),
     Case("breeze-hover", "breeze", "hover-20", "default", False, "hover",
          "steady 3 m/s breeze through drag; 20 s hover"),
     Case("breeze-waypoints", "breeze", "square", "default", False, "waypoints",

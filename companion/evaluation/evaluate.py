@@ -324,7 +324,9 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
     at_step = case.paper
     async with PlantProcess(scenario="calm" if at_step else case.scenario,
                             speed_factor=spec.speed_factor, seed=spec.seed, log_path=truth_log,
-                            extra_args=["--log-rate-hz", f"{TRUTH_LOG_RATE_HZ:g}"]) as plant:
+                            extra_args=["--log-rate-hz", f"{TRUTH_LOG_RATE_HZ:g}",
+                                        *(a for p in case.plant_params for a in ("--param", p))]
+                            ) as plant:
         gcs = await GroundStation.open(plant.gcs_port, plant.plant_gcs_port)
         ui = WindAtStep(gcs, case.scenario) if at_step else None
         try:

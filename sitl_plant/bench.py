@@ -4,7 +4,13 @@ Runs the pure plant (no sockets) hovering at 5 m for a few simulated seconds per
 without Dryden wind, in offboard attitude mode (what the companion flies) and in the plant's own
 position hold. Prints the median of the repeats and, with ``--json FILE``, writes them.
 The real-time factor is simulated seconds per wall-clock second (target ≥ 20 at 500 Hz).
-Also prints the inner loop's attitude step responses (rise time, overshoot).
+
+Also prints the inner loop's attitude step responses: from level hover on the pure plant (rise
+time, overshoot), and beside PX4 SITL's — PX4's recorded ±10° and ±25° probe runs
+(``sitl_plant/reference/``) replayed through the plant's MAVLink session
+(:func:`sitl_plant.replay.replay`), per step the plant's t10/t63/t90/overshoot, PX4's median and
+min–max over its recorded runs, the medians over the steps and the RMS attitude difference from
+PX4's first run. ``--step-plot FILE.png`` draws the ±10° replay against PX4's traces.
 """
 
 from __future__ import annotations
@@ -21,8 +27,12 @@ import time
 import numpy as np
 
 from sitl_plant.plant import Plant
+from sitl_plant.replay import replay
 from sitl_plant.rotation import quat_from_euler
 from sitl_plant.scenario import load_scenario
+from sitl_plant.step_response import (REFERENCE_AMPLITUDES_DEG, ProbeRecord, StepFigures,
+                                      attitude_rms_deg, figures_of, hold_of, median_figures,
+                                      probe_steps, reference_records)
 from sitl_plant.vehicle import load_vehicle
 
 CASES = (
@@ -79,6 +89,109 @@ def attitude_step(axis: int, step_deg: float, rate_hz: float) -> dict:
             "final_deg_at_3s": angle[-1]}
 
 
+FIGURES = ("t10_ms", "t63_ms", "t90_ms", "overshoot_pct")
+
+
+def _as_dict(f: StepFigures) -> dict[str, float]:
+    return {name: getattr(f, name) for name in FIGURES}
+
+
+def _median_over_steps(figures: list[StepFigures]) -> dict[str, float]:
+    return {name: float(np.median([getattr(f, name) for f in figures])) for name in FIGURES}
+
+
+def px4_step_comparison(amplitude_deg: int, rate_hz: float) -> tuple[dict, ProbeRecord]:
+    """PX4's recorded probe run at ``amplitude_deg`` replayed through the plant's session: per
+    step the plant's figures and PX4's median, min and max over its recorded runs; the medians
+    over the steps; the RMS (roll, pitch) difference from PX4's first run over the steps. Also
+    returns the plant's replayed record (for the plot)."""
+    records = reference_records(amplitude_deg)
+    px4_median, px4_min, px4_max = median_figures(records)
+    flown = replay(records[0], physics_rate_hz=rate_hz)
+    plant = figures_of(flown)
+    steps = probe_steps(records[0])
+    rms = attitude_rms_deg(records[0].attitude, flown.attitude, steps[0].t_s,
+                           steps[-1].t_s + hold_of(steps))
+    rows = [{"axis": ("roll", "pitch")[s.axis], "start_deg": s.start_deg,
+             "target_deg": s.target_deg, "plant": _as_dict(p), "px4_median": _as_dict(m),
+             "px4_min": _as_dict(lo), "px4_max": _as_dict(hi)}
+            for s, p, m, lo, hi in zip(steps, plant, px4_median, px4_min, px4_max)]
+    doc = {"amplitude_deg": amplitude_deg, "px4_runs": len(records), "physics_rate_hz": rate_hz,
+           "steps": rows,
+           "median_over_steps": {"plant": _median_over_steps(plant),
+                                 "px4": _median_over_steps(px4_median)},
+           "rms_vs_px4_run1_deg": {"roll": rms[0], "pitch": rms[1]}}
+    return doc, flown
+
+
+def comparison_lines(doc: dict) -> list[str]:
+    """The step table of :func:`px4_step_comparison` as text."""
+    def px4(row: dict, name: str) -> str:
+        fmt = ".1f" if name == "overshoot_pct" else ".0f"
+        return (f"{row['px4_median'][name]:{fmt}} ({row['px4_min'][name]:{fmt}}-"
+                f"{row['px4_max'][name]:{fmt}})")
+
+    def plant(p: dict) -> str:
+        return (f"{p['t10_ms']:5.0f} {p['t63_ms']:5.0f} {p['t90_ms']:5.0f} "
+                f"{p['overshoot_pct']:5.1f}")
+
+    lines = [f"inner loop vs PX4 SITL, ±{doc['amplitude_deg']:g} deg steps: PX4 run 1's setpoints "
+             f"replayed through the plant's session; PX4: median (min-max) of its "
+             f"{doc['px4_runs']} recorded runs; times in ms, overshoot in %",
+             f"  {'step':<20} | {'plant t10':>9} {'t63':>5} {'t90':>5} {'over':>5} | "
+             f"{'PX4 t10':>14} {'t63':>14} {'t90':>14} {'over':>14}"]
+    for row in doc["steps"]:
+        step = f"{row['axis']:<5} {row['start_deg']:+4.0f} -> {row['target_deg']:+4.0f}"
+        lines.append(f"  {step:<20} |     {plant(row['plant'])} | "
+                     + " ".join(f"{px4(row, name):>14}" for name in FIGURES))
+    p, x = doc["median_over_steps"]["plant"], doc["median_over_steps"]["px4"]
+    lines.append(f"  {'median of the steps':<20} |     {plant(p)} | "
+                 + " ".join(f"{x[name]:>14.{1 if name == 'overshoot_pct' else 0}f}"
+                            for name in FIGURES))
+    rms = doc["rms_vs_px4_run1_deg"]
+    lines.append(f"  RMS attitude difference over the steps, plant vs PX4 run 1: "
+                 f"roll {rms['roll']:.3f} deg, pitch {rms['pitch']:.3f} deg")
+    return lines
+
+
+def step_plot(flown: ProbeRecord, records: list[ProbeRecord], path: str) -> None:
+    """PNG of the plant's replayed roll and pitch against PX4's recorded traces (run 1 bold, the
+    other runs thin, each on its own first step's time) and the setpoints."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    first = records[0]
+    steps = probe_steps(first)
+    t0 = steps[0].t_s
+    t_end = steps[-1].t_s + hold_of(steps) - t0
+    amplitude = max(abs(s.target_deg) for s in steps)
+    fig = Figure(figsize=(9.0, 5.6), constrained_layout=True)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 1, sharex=True)
+    for k, (ax, name) in enumerate(zip(axes, ("roll", "pitch")), start=1):
+        sp = first.setpoints
+        ax.step(sp[:, 0] - t0, sp[:, k], where="post", color="0.2", lw=1.0, ls="--",
+                label="setpoint")
+        for i, run in enumerate(records[1:], start=2):
+            run_t0 = probe_steps(run)[0].t_s
+            ax.plot(run.attitude[:, 0] - run_t0, run.attitude[:, k], color="tab:orange",
+                    lw=0.6, alpha=0.45, label="PX4 SITL, runs 2-%d" % len(records) if i == 2
+                    else None)
+        ax.plot(first.attitude[:, 0] - t0, first.attitude[:, k], color="tab:orange", lw=1.8,
+                label="PX4 SITL, run 1")
+        ax.plot(flown.attitude[:, 0] - t0, flown.attitude[:, k], color="tab:blue", lw=1.2,
+                label="plant (run 1's setpoints replayed)")
+        ax.set_ylabel(f"{name} [deg]")
+        ax.set_xlim(-0.3, t_end)
+        ax.set_ylim(-1.25 * amplitude, 1.25 * amplitude)
+        ax.grid(True, lw=0.4, alpha=0.5)
+    axes[0].legend(loc="lower right", fontsize=8, ncol=2)
+    axes[-1].set_xlabel("time from the first step [s]")
+    fig.suptitle(f"Attitude steps ±{amplitude:g}°: the plant's inner loop against PX4 SITL "
+                 f"(SIH quadx, default parameters)", fontsize=10)
+    fig.savefig(path, dpi=110)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sitl-plant bench", description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="simulated s per run (10)")
@@ -86,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate-hz", type=float, default=500.0, help="physics rate (500)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    parser.add_argument("--step-plot", metavar="FILE.png",
+                        help="draw the plant's ±10 deg replay against PX4's traces (PNG)")
     args = parser.parse_args(argv)
     if args.seconds <= 0 or args.repeat < 1 or args.rate_hz <= 0:
         parser.error("--seconds, --repeat and --rate-hz must be positive")
@@ -115,13 +230,25 @@ def main(argv: list[str] | None = None) -> int:
     for r in steps_response:
         print(f"  {r['axis']:<5} {r['step_deg']:>4.0f} deg: 90 % in {r['rise_90_s']:.3f} s, "
               f"overshoot {r['overshoot_pct']:.1f} %, {r['final_deg_at_3s']:.2f} deg at 3 s")
+    comparisons = []
+    flown_10 = None
+    for amplitude in REFERENCE_AMPLITUDES_DEG:
+        doc, flown = px4_step_comparison(amplitude, args.rate_hz)
+        comparisons.append(doc)
+        if amplitude == 10:
+            flown_10 = flown
+        print("\n".join(comparison_lines(doc)))
+    if args.step_plot:
+        assert flown_10 is not None
+        step_plot(flown_10, reference_records(10), args.step_plot)
+        print(f"wrote {args.step_plot}")
     if args.json:
         doc = {"command": "sitl-plant bench " + " ".join(argv if argv is not None else
                                                           sys.argv[1:]),
                "python": platform.python_version(), "machine": platform.machine(),
                "cpus": os.cpu_count(), "load_average_1min": load,
                "results": results, "dryden_process_us_per_step": wind_us,
-               "step_responses": steps_response}
+               "step_responses": steps_response, "px4_step_comparison": comparisons}
         with open(args.json, "w") as f:
             json.dump(doc, f, indent=2)
         print(f"wrote {args.json}")

@@ -19,9 +19,13 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from companion.control.factory import CONTROLLER_NAMES
+from companion.control.factory import CONTROLLER_NAMES as OUR_CONTROLLERS
 from companion.control.tuning import Tuning, TuningError, load_tuning, tuning_from_dict
 
+PX4_POSITION = "px4-position"
+"""Not our controller: the reference streamed as position setpoints, flown by PX4's own
+position controller (mc_pos_control) — the baseline on a PX4 vehicle."""
+CONTROLLER_NAMES = OUR_CONTROLLERS + (PX4_POSITION,)
 CLOCK_KINDS = ("vehicle", "wall")
 ABORT_ACTIONS = ("hold", "land")
 

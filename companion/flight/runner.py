@@ -37,7 +37,7 @@ import numpy as np
 from companion.control.factory import make_controller
 from companion.control.setpoint import attitude_setpoint
 from companion.control.tuning import Tuning
-from companion.flight.config import AppConfig
+from companion.flight.config import PX4_POSITION, AppConfig
 from companion.flight.flightlog import FlightLog, FlightLogRow
 from companion.flight.loop_record import (FlightStatus, LoopRecord, LoopStats, log_row,
                                           tuple3)
@@ -48,7 +48,7 @@ from companion.flight.stages import (Action, Disarm, Event, Land, Observation, P
 from companion.link.clock import Clock, WallClock
 from companion.link.state_feed import StateFeed
 from companion.link.vehicle import (MAVSDK_LOG, LinkError, VehicleLink, attitude_message,
-                                    mode_name, route_mavsdk_log)
+                                    mode_name, position_message, route_mavsdk_log)
 from companion.link.watchdog import Watchdog
 
 IDLE_THRUST_FRACTION = 0.2
@@ -258,8 +258,9 @@ class _Flight:
     async def run(self) -> None:
         # Building an MPC (terminal set, solver setup) takes a while: not on the event loop.
         try:
-            self.controller = await self.loop.run_in_executor(
-                self.solver, make_controller, self.o.controller, self.tuning)
+            if self.o.controller != PX4_POSITION:
+                self.controller = await self.loop.run_in_executor(
+                    self.solver, make_controller, self.o.controller, self.tuning)
         except ValueError as e:    # TuningError is a ValueError
             raise FlightAborted(f"refused: controller {self.o.controller}: {e}") from None
         await self.link.wait_for_telemetry(self.cfg.flight.preflight_timeout_s)
@@ -313,7 +314,14 @@ class _Flight:
         sp = None
         sent = False
         solve_ms = math.nan
-        if controlling:
+        if controlling and self.o.controller == PX4_POSITION:
+            target = self.origin if machine.stage in ("warmup", "engage") else ref[:3]
+            sent = await link.gate.send(position_message(*map(float, target), math.degrees(yaw)))
+            status = PX4_POSITION
+            if sent:
+                self.watchdog.feed()
+            self.record.controlled(solve_ms, age_ms, period_ms)
+        elif controlling:
             if machine.stage in ("warmup", "engage"):
                 u = np.array([0.0, 0.0, -(1.0 - IDLE_THRUST_FRACTION) * self.tuning.weight_n])
                 status = "idle"
@@ -393,7 +401,8 @@ class _Flight:
                 case Disarm():
                     self.start_command(link.disarm())
                 case ResetController():
-                    self.controller.reset()
+                    if self.controller is not None:
+                        self.controller.reset()
                     self.disturbance = np.zeros(3)
                     self.state_feed.reset()
                 case TakeInterrupt():

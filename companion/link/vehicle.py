@@ -32,7 +32,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.mavlink_direct import (MavlinkDirectAsync, MavlinkDirectError,
                                                    MavlinkMessage)
-from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, OffboardError
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, OffboardError, PositionNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
@@ -127,7 +127,8 @@ class AttitudeSample:
 # --- setpoints ------------------------------------------------------------------------------
 
 class SetpointGate:
-    """The single door through which attitude setpoints reach MAVSDK; thread-safe.
+    """The single door through which setpoints reach MAVSDK; thread-safe. Attitude setpoints
+    (our controllers), or position setpoints for PX4's own position controller.
 
     `send` and `close` exclude each other, so once `close` returns no setpoint can slip out
     afterwards, whichever thread (control loop, watchdog) closes it.
@@ -153,18 +154,21 @@ class SetpointGate:
             self._stream_stopped = False
             self.closed_reason = ""
 
-    def send_blocking(self, attitude: Attitude) -> bool:
+    def send_blocking(self, setpoint: Attitude | PositionNedYaw) -> bool:
         """Send one setpoint if the gate is open; True if it went out."""
         with self._lock:
             if not self._open:
                 return False
-            self._plugin.set_attitude(attitude)
+            if isinstance(setpoint, PositionNedYaw):
+                self._plugin.set_position_ned(setpoint)
+            else:
+                self._plugin.set_attitude(setpoint)
             self.sent_count += 1
             return True
 
-    async def send(self, attitude: Attitude) -> bool:
+    async def send(self, setpoint: Attitude | PositionNedYaw) -> bool:
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._executor, self.send_blocking, attitude)
+        return await loop.run_in_executor(self._executor, self.send_blocking, setpoint)
 
     def close(self, reason: str, *, stop_offboard: bool) -> bool:
         """Stop sending. With `stop_offboard`, also end MAVSDK's 20 Hz re-sending now
@@ -468,6 +472,13 @@ class VehicleLink:
         (offboard control is over for this link)."""
         if self.offboard is not None:
             self.offboard.destroy()
+
+
+def position_message(north_m: float, east_m: float, down_m: float,
+                     yaw_deg: float) -> PositionNedYaw:
+    """MAVSDK's offboard PositionNedYaw (PX4's local NED, m; yaw deg): PX4's position
+    controller flies it."""
+    return PositionNedYaw(north_m, east_m, down_m, yaw_deg)
 
 
 def attitude_message(roll_deg: float, pitch_deg: float, yaw_deg: float,

@@ -1,0 +1,200 @@
+"""`companion px4`: fly a mission on PX4 SITL and measure it in PX4's estimate and on SIH's truth.
+
+PX4 SITL with the SIH simulator (docs/flying-px4.md says how to build and start it) sends the
+simulated body's true state as HIL_STATE_QUATERNION to UDP 19410 (lat/lon/alt, attitude; no
+estimator in it). This command listens there while `fly` flies the mission over the offboard
+link, then measures the flight twice: on PX4's own estimate (the companion's flight log) and on
+the ground truth, with the same reference (relative to where the vehicle armed). Controllers:
+ours, or `px4-position` (the reference as position setpoints, flown by PX4's mc_pos_control).
+
+Figures per axis: rise 10–90 % (from the true crossings, wherever they fall — a controller that
+previews the step starts early), overshoot past the final reference, and over the final hold
+(its last 2 s) the peak-to-peak and the 3-D RMS error; the 3-D RMS error over the mission.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from companion.evaluation import metrics as m
+from companion.evaluation.logs import read_flight_log
+
+TRUTH_PORT = 19410
+"""Where PX4 SITL's SIH sends HIL_STATE_QUATERNION (instance 0)."""
+EARTH_RADIUS_M = 6_371_000.0
+HOLD_WINDOW_S = 2.0
+
+
+class TruthRecorder(asyncio.DatagramProtocol):
+    """HIL_STATE_QUATERNION rows (arrival s on the host's monotonic clock, lat deg, lon deg,
+    alt m) as they arrive. SIH leaves time_usec at 0: the rows are put on the vehicle's time
+    base afterwards (:func:`align_to`)."""
+
+    def __init__(self) -> None:
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.rows: list[tuple[float, float, float, float]] = []
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        now = time.monotonic()
+        for msg in self.parser.parse_buffer(data) or []:
+            if msg.get_type() == "HIL_STATE_QUATERNION":
+                self.rows.append((now, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3))
+
+
+def align_to(truth_t_s: np.ndarray, truth_m: np.ndarray, t_s: np.ndarray, est_m: np.ndarray,
+             guess_s: float, span_s: float = 3.0) -> float:
+    """The shift (s) that puts truth times on the estimate's: the one that best overlays the
+    truth's motion on PX4's estimate (least squares after removing the mean offset, which the
+    estimator may carry), searched at 5 ms around ``guess_s``."""
+    best, best_cost = guess_s, math.inf
+    for shift in np.arange(guess_s - span_s, guess_s + span_s, 0.005):
+        moved = np.column_stack([np.interp(t_s, truth_t_s + shift, truth_m[:, k])
+                                 for k in range(3)])
+        inside = (t_s >= truth_t_s[0] + shift) & (t_s <= truth_t_s[-1] + shift)
+        if inside.sum() < 0.8 * t_s.size:
+            continue
+        diff = moved[inside] - est_m[inside]
+        cost = float(np.mean(np.sum((diff - diff.mean(axis=0)) ** 2, axis=1)))
+        if cost < best_cost:
+            best, best_cost = float(shift), cost
+    return best
+
+
+def truth_ned_m(rows: np.ndarray, origin_t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t_s, (n, 3) NED m) of truth rows, relative to the position at ``origin_t_s``
+    (flat-earth about it: the flights span metres)."""
+    t = rows[:, 0]
+    i0 = int(np.clip(np.searchsorted(t, origin_t_s), 0, len(t) - 1))
+    lat0, lon0, alt0 = rows[i0, 1:4]
+    north = np.radians(rows[:, 1] - lat0) * EARTH_RADIUS_M
+    east = np.radians(rows[:, 2] - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+    return t, np.column_stack([north, east, -(rows[:, 3] - alt0)])
+
+
+@dataclass(frozen=True)
+class Figures:
+    rise_s: tuple[float, float, float]
+    overshoot_m: tuple[float, float, float]
+    hold_p2p_m: tuple[float, float, float]
+    hold_rms_3d_m: float
+    mission_rms_3d_m: float
+
+
+def measure(t_s: np.ndarray, pos_m: np.ndarray, ref_t_s: np.ndarray, ref_m: np.ndarray,
+            mission: np.ndarray) -> Figures:
+    """Figures of one trace (relative NED positions at ``t_s``) against the reference rows
+    (``ref_t_s``, ``ref_m``, ``mission`` mask of the reference rows), held sample-and-hold."""
+    idx = np.clip(np.searchsorted(ref_t_s, t_s, side="right") - 1, 0, len(ref_t_s) - 1)
+    ref = ref_m[idx]
+    in_mission = mission[idx] & (t_s >= ref_t_s[0])
+    t, p, r = t_s[in_mission], pos_m[in_mission], ref[in_mission]
+    initial, final = r[0], r[-1]
+    rise, over = [], []
+    for k in range(3):
+        rise.append(m.rise_time_s(t, p[:, k], initial[k], final[k]))
+        over.append(m.overshoot(p[:, k], initial[k], final[k])[0] if final[k] != initial[k]
+                    else math.nan)
+    hold = t >= t[-1] - HOLD_WINDOW_S
+    err = np.linalg.norm(p - r, axis=1)
+    return Figures(tuple(rise), tuple(over), tuple(np.ptp(p[hold], axis=0)),
+                   float(np.sqrt(np.mean(err[hold] ** 2))), float(np.sqrt(np.mean(err ** 2))))
+
+
+async def fly_measured(connect_url: str, mission_name: str, controller: str, out_dir: Path,
+                       truth_port: int) -> dict:
+    from companion.control.tuning import load_tuning
+    from companion.flight.config import AppConfig
+    from companion.flight.mission import load_mission
+    from companion.flight.runner import FlightOptions, fly
+
+    loop = asyncio.get_running_loop()
+    transport, truth = await loop.create_datagram_endpoint(
+        TruthRecorder, local_addr=("127.0.0.1", truth_port))
+    log_path = out_dir / f"{mission_name}-{controller}.csv"
+    started_s = time.monotonic()
+    try:
+        summary = await fly(FlightOptions(
+            connect_url=connect_url, mission=load_mission(mission_name), controller=controller,
+            tuning=load_tuning("default"), log_path=log_path, config=AppConfig()))
+    finally:
+        transport.close()
+    log = read_flight_log(log_path)
+    t = log["vehicle_time_s"]
+    est = np.column_stack([log["pos_n_m"], log["pos_e_m"], log["pos_d_m"]])
+    ref = np.column_stack([log["ref_n_m"], log["ref_e_m"], log["ref_d_m"]])
+    mission = log["phase"] == "mission"
+    armed_at = t[0]
+    origin = est[0]
+    result = {"mission": mission_name, "controller": controller, "outcome": summary.outcome,
+              "flight_log": log_path.name,
+              "estimate": measure(t, est - origin, t, ref - origin, mission).__dict__}
+    rows = np.array(truth.rows)
+    if len(rows) > 10:
+        rows[:, 0] -= started_s
+        _, pos0 = truth_ned_m(rows, rows[0, 0])
+        shift = align_to(rows[:, 0], pos0, t, est - origin, guess_s=t[0] - log["t_s"][0])
+        rows[:, 0] += shift
+        np.savetxt(out_dir / f"{mission_name}-{controller}-truth.csv", rows, delimiter=",",
+                   header="vehicle_time_s,lat_deg,lon_deg,alt_m", comments="", fmt="%.7f")
+        tt, pos = truth_ned_m(rows, armed_at)
+        result["truth"] = measure(tt, pos, t, ref - origin, mission).__dict__
+        result["truth_time_shift_s"] = shift
+    return result
+
+
+def table(results: list[dict]) -> str:
+    lines = ["| mission | controller | source | rise n/e/d (s) | overshoot n/e/d (cm) | "
+             "hold p2p n/e/d (cm) | hold RMS (cm) | mission RMS (cm) |", "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        for source in ("estimate", "truth"):
+            f = r.get(source)
+            if f is None:
+                continue
+            def fmt(values, scale=1.0, digits=2):
+                return " / ".join("–" if not math.isfinite(v) else f"{v * scale:.{digits}f}"
+                                  for v in values)
+            lines.append(f"| {r['mission']} | {r['controller']} | {source} | {fmt(f['rise_s'])} | "
+                         f"{fmt(f['overshoot_m'], 100, 1)} | {fmt(f['hold_p2p_m'], 100, 1)} | "
+                         f"{100 * f['hold_rms_3d_m']:.1f} | {100 * f['mission_rms_3d_m']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="companion px4", description=__doc__.split("\n\n")[0])
+    p.add_argument("--connect", default="udpin://127.0.0.1:14540")
+    p.add_argument("--mission", default="paper", help="comma-separated bundled missions")
+    p.add_argument("--controller", default="mpc",
+                   help="comma-separated: mpc, mpc-offset-free, lqr, pid, px4-position")
+    p.add_argument("--truth-port", type=int, default=TRUTH_PORT)
+    p.add_argument("--out", default="px4-output", help="folder for logs and figures")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for mission_name in args.mission.split(","):
+        for controller in args.controller.split(","):
+            print(f"flying {mission_name} with {controller} ...", flush=True)
+            results.append(asyncio.run(fly_measured(args.connect, mission_name, controller, out,
+                                                    args.truth_port)))
+            print(f"  {results[-1]['outcome']}", flush=True)
+    (out / "px4-figures.json").write_text(json.dumps(results, indent=1))
+    text = table(results)
+    (out / "px4-figures.md").write_text(text + "\n")
+    print(text)
+    return 0 if all(r["outcome"] == "landed" for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -95,3 +95,38 @@ def test_the_attitude_model_flies_still_where_the_six_state_model_limit_cycles()
     p2p = lambda p: (p[last].max(axis=0) - p[last].min(axis=0))  # noqa: E731
     assert np.all(p2p(eight) < 0.005) and np.all(np.abs(eight[-1]) < 0.01)
     assert np.max(p2p(six[:, :2])) > 0.05          # the same costs without the lag: ringing
+
+
+def fopdt_fit(record) -> tuple[float, float]:
+    """Least-squares first-order-plus-delay (delay L, time constant tau) of a probe run's six
+    normalised attitude steps."""
+    from scipy.optimize import least_squares
+    from sitl_plant.step_response import hold_of, probe_steps
+    steps = probe_steps(record)
+    hold = hold_of(steps)
+
+    def residuals(p):
+        delay, tau = p
+        out = []
+        for s in steps:
+            a = record.attitude
+            w = (a[:, 0] >= s.t_s) & (a[:, 0] < s.t_s + hold)
+            t = a[w, 0] - s.t_s
+            y = (a[w, 1 + s.axis] - s.start_deg) / (s.target_deg - s.start_deg)
+            out.append(y - np.where(t > delay, 1 - np.exp(-(t - delay) / tau), 0.0))
+        return np.concatenate(out)
+
+    return tuple(least_squares(residuals, [0.06, 0.15], bounds=([0, 0.01], [0.3, 1])).x)
+
+
+def test_the_default_profile_is_the_fit_of_px4_sitls_recorded_steps():
+    """latency_s and attitude_time_constant_s of the default profile against a fit of PX4 SITL's
+    recorded ±10° and ±25° steps (tests/data/px4), within 10 %."""
+    from sitl_plant.step_response import reference_records
+    fits = np.array([fopdt_fit(r) for amp in (10, 25) for r in reference_records(amp)])
+    delay, tau = np.median(fits, axis=0)
+    print(f"\nPX4 SITL attitude steps, FOPDT fit over {len(fits)} runs: L {delay:.3f} s, "
+          f"tau {tau:.3f} s")
+    tuning = load_tuning("default")
+    assert tuning.latency_s == pytest.approx(delay, rel=0.1)
+    assert tuning.attitude_time_constant_s == pytest.approx(tau, rel=0.1)

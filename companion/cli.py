@@ -1,4 +1,4 @@
-"""`companion` command line: fly | demo | plot | evaluate | bench.
+"""`companion` command line: fly | demo | identify | plot | evaluate | bench.
 
 `fly` and `demo` live in this package's flight app; `plot`, `evaluate` and `bench` are imported
 only when asked for, so a missing or broken module says so instead of breaking the others.
@@ -18,9 +18,13 @@ from typing import Sequence
 SUBCOMMANDS = {
     "fly": ("companion.cli", "fly_main", "fly a mission on a PX4 vehicle (SITL, real, or the bundled plant)"),
     "demo": ("companion.demo", "main", "start the bundled plant in wind, fly the paper mission, plot it"),
+    "identify": ("companion.cli", "identify_main",
+                 "fly attitude/thrust steps, fit the attitude loop, write a vehicle TOML"),
     "plot": ("companion.evaluation.plot", "main", "plot a flight log (PNG) and print step-response figures"),
     "evaluate": ("companion.evaluation.evaluate", "main", "fly controllers x wind scenarios and compare"),
     "bench": ("companion.evaluation.bench", "main", "controller solve-time benchmark"),
+    "px4": ("companion.evaluation.px4_sitl", "main",
+            "fly a mission on PX4 SITL, measured in PX4's estimate and on SIH's ground truth"),
 }
 
 
@@ -52,8 +56,10 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
                    help="mission .toml or QGroundControl .plan file, or a bundled name "
                         "(paper, square, hover); default paper")
     p.add_argument("--config", help="app config TOML (default: the bundled configs/default.toml)")
-    p.add_argument("--controller", choices=("mpc", "mpc-offset-free", "lqr", "pid"),
-                   help="override controller.name")
+    p.add_argument("--controller", choices=("mpc", "mpc-offset-free", "lqr", "pid",
+                                            "px4-position"),
+                   help="override controller.name (px4-position: PX4's own position controller "
+                        "flies the reference from position setpoints; PX4 vehicles only)")
     p.add_argument("--horizon", type=int, metavar="N", help="override the MPC horizon (steps)")
     p.add_argument("--rate-hz", type=float, help="override the control rate, Hz (default 20)")
     p.add_argument("--clock", choices=("vehicle", "wall"), help="override flight.clock")
@@ -61,6 +67,9 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
                    help="override safety.abort_action (Ctrl-C, SIGTERM, geofence)")
     p.add_argument("--log", type=Path, help="flight log CSV path")
     p.add_argument("--force", action="store_true", help="arm even if health checks fail")
+    p.add_argument("--vehicle", type=Path, metavar="FILE",
+                   help="vehicle TOML from `companion identify`: its [model] latency_s and "
+                        "attitude_time_constant_s are set over the tuning")
     out = p.add_mutually_exclusive_group()
     out.add_argument("--quiet", action="store_true", help="no live output")
     out.add_argument("--json", action="store_true", help="one JSON status line per second")
@@ -78,7 +87,8 @@ def build_options(args: argparse.Namespace, connect_url: str | None, log_path: P
     from companion.flight.runner import FlightOptions
     from companion.flight.mission import load_mission
 
-    config = with_overrides(load_config(args.config), controller=args.controller,
+    config = with_vehicle_file(load_config(args.config), getattr(args, "vehicle", None))
+    config = with_overrides(config, controller=args.controller,
                             horizon_steps=args.horizon, rate_hz=args.rate_hz,
                             connect_url=connect_url, clock=args.clock,
                             abort_action=args.abort_action)
@@ -87,6 +97,19 @@ def build_options(args: argparse.Namespace, connect_url: str | None, log_path: P
                          controller=config.controller, tuning=config.tuning,
                          log_path=log_path, clock=config.flight.clock, force=args.force,
                          config=config, comments=comments)
+
+
+def with_vehicle_file(config, path: Path | None):
+    """The app config with a vehicle file's model over its tuning; ConfigError naming the field."""
+    if path is None:
+        return config
+    import dataclasses
+    from companion.control.identification import IdentificationError, with_vehicle
+    from companion.flight.config import ConfigError
+    try:
+        return dataclasses.replace(config, tuning=with_vehicle(config.tuning, path))
+    except IdentificationError as e:
+        raise ConfigError(f"--vehicle: {e}") from None
 
 
 def default_log_path() -> Path:
@@ -150,3 +173,80 @@ def fly_main(argv: Sequence[str]) -> int:
     summary = asyncio.run(run_flight(options, ui_kind(args), f"companion fly — {options.mission.name}"))
     print_summary(summary)
     return 0 if summary.outcome == "landed" else 1
+
+
+def identify_main(argv: Sequence[str]) -> int:
+    from companion.flight.config import ConfigError, load_config, with_overrides
+    from companion.flight.identify import (IdentifyOptions, IdentifyOutputs, excitation_drift_m,
+                                           refit, run_identify)
+
+    p = argparse.ArgumentParser(prog="companion identify", description=(
+        "Take off and hold under the companion's controller, fly roll and pitch doublets and "
+        "thrust steps open loop in OFFBOARD (attitude setpoints at the hover thrust) inside a "
+        "safety envelope, land; fit a first-order-plus-delay model of roll and pitch, the "
+        "hover thrust and the horizontal drag; write a vehicle TOML for `fly --vehicle`."))
+    p.add_argument("--connect", help="MAVSDK URL (default from config: udpin://127.0.0.1:14540)")
+    p.add_argument("--config", help="app config TOML (default: the bundled configs/default.toml)")
+    p.add_argument("--controller", choices=("mpc", "mpc-offset-free", "lqr", "pid"),
+                   help="controller that holds the vehicle between excitations "
+                        "(default: the config's)")
+    p.add_argument("--vehicle", type=Path, metavar="FILE",
+                   help="a vehicle TOML to apply to the hold controller's tuning")
+    p.add_argument("--out", "-o", type=Path, default=Path("vehicle.toml"),
+                   help="vehicle TOML to write (default vehicle.toml); never overwritten "
+                        "without --force")
+    p.add_argument("--plot", type=Path, help="PNG of measured vs fitted steps (default: --out "
+                                             "with .png)")
+    p.add_argument("--record", type=Path, help="also save the raw record (CSV) here")
+    p.add_argument("--from-record", type=Path, metavar="CSV",
+                   help="fit a saved record again instead of flying")
+    p.add_argument("--force", action="store_true", help="overwrite an existing vehicle file")
+    p.add_argument("--force-arm", action="store_true", help="arm even if health checks fail")
+    p.add_argument("--altitude", type=float, default=2.5, help="hover height, m (default 2.5)")
+    p.add_argument("--amplitude-deg", type=float, default=6.0,
+                   help="roll/pitch doublet amplitude, deg (default 6)")
+    p.add_argument("--step-s", type=float, default=0.7,
+                   help="duration of each doublet level, s (default 0.7)")
+    p.add_argument("--thrust-step", type=float, default=0.04,
+                   help="thrust doublet amplitude, normalised (default 0.04; 0 = none)")
+    p.add_argument("--repeats", type=int, default=2, help="doublets per axis (default 2)")
+    p.add_argument("--envelope-m", type=float, default=2.0,
+                   help="leaving a box of this half-size around the start point (or a tilt "
+                        "beyond 35 deg) aborts to hold and land, nothing written (default 2)")
+    p.add_argument("--quiet", action="store_true", help="no live output")
+    args = p.parse_args(argv)
+    plot = args.plot or args.out.with_suffix(".png")
+    outputs = IdentifyOutputs(args.out, plot, args.record, force=args.force)
+    if args.out.exists() and not args.force:
+        print(f"companion identify: {args.out} exists: not overwritten (use --force)",
+              file=sys.stderr)
+        return 2
+    if args.from_record is not None:
+        return refit(args.from_record, outputs)
+    checks = (("--altitude", args.altitude, 1.0, 20.0), ("--amplitude-deg", args.amplitude_deg,
+              1.0, 15.0), ("--step-s", args.step_s, 0.2, 1.5),
+              ("--thrust-step", args.thrust_step, 0.0, 0.15), ("--repeats", args.repeats, 1, 5),
+              ("--envelope-m", args.envelope_m, 0.2, 10.0))
+    for name, value, lo, hi in checks:
+        if not lo <= value <= hi:
+            print(f"companion identify: {name}: must be in [{lo:g}, {hi:g}], got {value:g}",
+                  file=sys.stderr)
+            return 2
+    try:
+        config = with_overrides(with_vehicle_file(load_config(args.config), args.vehicle),
+                                controller=args.controller, connect_url=args.connect)
+    except ConfigError as e:
+        print(f"companion identify: {e}", file=sys.stderr)
+        return 2
+    options = IdentifyOptions(
+        connect_url=config.link.connect_url, config=config, tuning=config.tuning,
+        controller=config.controller, altitude_m=args.altitude,
+        amplitude_deg=args.amplitude_deg, step_s=args.step_s, thrust_step=args.thrust_step,
+        repeats=args.repeats, envelope_m=args.envelope_m, force_arm=args.force_arm)
+    drift = excitation_drift_m(options)
+    if drift > 1.0:
+        print(f"companion identify: unsafe excitation: a {args.amplitude_deg:g} deg doublet of "
+              f"{args.step_s:g} s drifts about {drift:.1f} m (limit 1 m): use a smaller "
+              "--amplitude-deg or --step-s", file=sys.stderr)
+        return 2
+    return asyncio.run(run_identify(options, outputs, quiet=args.quiet))

@@ -105,7 +105,9 @@ def _finite(*values: float) -> bool:
 
 
 class Plant:
-    """A simulated PX4 quadrotor in wind (see the module docstring)."""
+    """A simulated PX4 quadrotor in wind (see the module docstring). A little over 300 lines:
+    its commands, queries and physics step share one state vector, and splitting them would
+    put that state behind an interface for no reader's gain."""
 
     def __init__(self, vehicle: VehicleParams, scenario: Scenario, *, seed: int = 0,
                  physics_rate_hz: float = 500.0, ground_level_m: float = 0.0) -> None:

@@ -68,7 +68,9 @@ REACHABILITY_STEP_M = 1.0
 
 
 class MpcController:
-    """The paper's MPC (``offset_free=False``) or its offset-free extension (``True``)."""
+    """The paper's MPC (``offset_free=False``) or its offset-free extension (``True``). A little
+    over 300 lines: the QP's layout (``_build``) and the per-step updates of its vectors index
+    the same rows and must be read together."""
 
     def __init__(self, tuning: Tuning, *, offset_free: bool = False) -> None:
         self.tuning = tuning

@@ -42,9 +42,8 @@ from companion.flight.flightlog import FlightLog, FlightLogRow
 from companion.flight.loop_record import (FlightStatus, LoopRecord, LoopStats, log_row,
                                           tuple3)
 from companion.flight.mission import Mission, MissionReference
-from companion.flight.stages import (Action, Disarm, Event, Land, Observation, PauseWatchdog,
-                                     ResetController, StageMachine, StartOffboard, StopStreaming,
-                                     TakeInterrupt, Yield)
+from companion.flight.actions import LinkActions
+from companion.flight.stages import StageMachine
 from companion.link.clock import Clock, WallClock
 from companion.link.state_feed import StateFeed
 from companion.link.vehicle import (MAVSDK_LOG, LinkError, VehicleLink, attitude_message,
@@ -150,9 +149,8 @@ async def preflight(link: VehicleLink, options: FlightOptions,
 
 class _Flight:
     """One flight: runs the :class:`StageMachine` on the link, one control step per tick.
-    Not reusable. (About 340 lines: the control step, the link side of the stage machine's
-    actions and the log and UI output meet here; the stages are in stages.py, the checks before
-    arming and the records beside it.)"""
+    Not reusable. The stages are in stages.py, their actions on the link in actions.py, the
+    checks before arming and the loop's records beside this."""
 
     def __init__(self, options: FlightOptions, link: VehicleLink, clock: Clock,
                  ui: FlightUI | None, interrupt: asyncio.Event | None) -> None:
@@ -179,8 +177,6 @@ class _Flight:
         self.state_feed = StateFeed(self.tuning.mass_kg)
         self.record = LoopRecord()
         self.trip: str | None = None
-        self.offboard_task: asyncio.Task | None = None
-        self.command_task: asyncio.Task | None = None
         self.last_status = ""
         self.watchdog = Watchdog(
             clock, self._watchdog_close, link.telemetry_age_s,
@@ -189,6 +185,8 @@ class _Flight:
             period_wall_s=self.cfg.safety.watchdog_period_wall_s,
             on_trip=self._watchdog_tripped, wall=link.wall)
         self.loop = asyncio.get_running_loop()
+        self.actions = LinkActions(link, self.watchdog, self.event, self.interrupt,
+                                   self._reset_controller)
 
     # what the stage machine knows -------------------------------------------------------
     @property
@@ -305,7 +303,7 @@ class _Flight:
         assert state is not None
         age_ms = (time.monotonic() - state.received_wall_s) * 1e3
         trip, self.trip = self.trip, None
-        self.execute(machine.check(self.observe(t, state), trip=trip,
+        self.actions.execute(machine.check(self.actions.observe(t, state), trip=trip,
                                    interrupted=self.interrupt.is_set()))
         controlling = machine.controlling
         ref, yaw, wp = machine.reference(t)
@@ -365,74 +363,14 @@ class _Flight:
         self.last_status = status
         self.write_row(t, state, ref, yaw, wp, u, sp, out, solve_ms, age_ms, missed, period_ms,
                        sent, status)
-        self.execute(machine.advance(self.observe(t, state)))
+        self.actions.execute(machine.advance(self.actions.observe(t, state)))
 
-    # the stage machine's view of the link, and its actions carried out ------------------
-    def observe(self, t: float, state: Any) -> Observation:
-        link = self.link
-        command = self.command_task
-        return Observation(
-            t_s=t, pos_ned_m=state.pos_ned_m, vel_ned_mps=state.vel_ned_mps,
-            mode=mode_name(link.flight_mode), armed=link.armed, on_ground=bool(link.on_ground),
-            in_air=bool(link.in_air), telemetry_age_s=link.telemetry_age_s(),
-            offboard_request=_request_state(self.offboard_task),
-            command_busy=command is not None and not command.done())
-
-    def execute(self, actions: list[Action]) -> None:
-        link = self.link
-        for action in actions:
-            match action:
-                case Event(text=text):
-                    self.event(text)
-                case StartOffboard():
-                    self.offboard_task = asyncio.ensure_future(link.start_offboard())
-                case StopStreaming(hold=hold, reason=reason):
-                    self.stop_streaming(hold=hold, reason=reason)
-                case Yield(reason=reason):
-                    assert link.gate is not None
-                    link.gate.close(reason, stop_offboard=False)
-                    link.stop_resending_without_mode_change()
-                    self.watchdog.pause()
-                case PauseWatchdog():
-                    self.watchdog.pause()
-                case Land(after_previous=after):
-                    self.start_command(self._after(self.command_task, link.land()) if after
-                                       else link.land())
-                case Disarm():
-                    self.start_command(link.disarm())
-                case ResetController():
-                    if self.controller is not None:
-                        self.controller.reset()
-                    self.disturbance = np.zeros(3)
-                    self.state_feed.reset()
-                case TakeInterrupt():
-                    self.interrupt.clear()
-
-    def stop_streaming(self, *, hold: bool, reason: str) -> None:
-        """Close the gate and end MAVSDK's re-sending (requests HOLD) without blocking the loop."""
-        gate = self.link.gate
-        assert gate is not None
-        gate_was_open = gate.is_open
-        self.start_command(self.loop.run_in_executor(
-            None, lambda: gate.close(reason, stop_offboard=hold)))
-        if gate_was_open:
-            self.event("stopped streaming setpoints" + (" (HOLD requested)" if hold else ""))
-
-    def start_command(self, aw: Any) -> None:
-        async def run() -> None:
-            try:
-                await aw
-            except LinkError as e:
-                self.event(str(e))
-        self.command_task = asyncio.ensure_future(run())
-
-    async def _after(self, previous: asyncio.Task | None, aw: Any) -> None:
-        if previous is not None:
-            try:
-                await previous
-            except Exception:
-                pass
-        await aw
+    def _reset_controller(self) -> None:
+        """OFFBOARD engaged: controller, disturbance estimate and state feed start anew."""
+        if self.controller is not None:
+            self.controller.reset()
+        self.disturbance = np.zeros(3)
+        self.state_feed.reset()
 
     # log ----------------------------------------------------------------------------------
     def write_row(self, t, state, ref, yaw, wp, u, sp, out, solve_ms, age_ms, missed, period_ms,
@@ -485,32 +423,13 @@ class _Flight:
     async def shutdown(self) -> None:
         """Always: no stream left running, watchdog stopped, log closed."""
         self.watchdog.stop()
-        gate = self.link.gate
-        if gate is not None and gate.is_open:
-            await self.loop.run_in_executor(
-                None, lambda: gate.close("flight ended", stop_offboard=True))
-        if self.command_task is not None and not self.command_task.done():
-            try:
-                await asyncio.wait_for(asyncio.shield(self.command_task), 3.0)
-            except (asyncio.TimeoutError, Exception):
-                pass
+        await self.actions.close("flight ended")
         self.solver.shutdown(wait=False)
         if self.log is not None:
             self.log.comment(f"outcome: {self.final_outcome()}")
             self.log.close()
 
 
-
-
-def _request_state(task: asyncio.Task | None) -> str:
-    """An OFFBOARD request task as the stage machine sees it (Observation.offboard_request)."""
-    if task is None:
-        return "none"
-    if not task.done():
-        return "pending"
-    if task.cancelled():
-        return "failed: cancelled"
-    return "done" if task.exception() is None else f"failed: {task.exception()}"
 
 
 def _timed_step(controller: Any, x: np.ndarray, reference: np.ndarray,

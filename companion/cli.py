@@ -23,6 +23,8 @@ SUBCOMMANDS = {
     "plot": ("companion.evaluation.plot", "main", "plot a flight log (PNG) and print step-response figures"),
     "evaluate": ("companion.evaluation.evaluate", "main", "fly controllers x wind scenarios and compare"),
     "bench": ("companion.evaluation.bench", "main", "controller solve-time benchmark"),
+    "robustness": ("companion.evaluation.robustness", "main",
+                   "identify and fly vehicles slower/faster than PX4 SITL's, with extra delay"),
     "px4": ("companion.evaluation.px4_sitl", "main",
             "fly a mission on PX4 SITL, measured in PX4's estimate and on SIH's ground truth"),
 }

@@ -113,7 +113,8 @@ def measure(t_s: np.ndarray, pos_m: np.ndarray, ref_t_s: np.ndarray, ref_m: np.n
 
 
 async def fly_measured(connect_url: str, mission_name: str, controller: str, out_dir: Path,
-                       truth_port: int) -> dict:
+                       truth_port: int, vehicle: Path | None = None) -> dict:
+    from companion.control.identification import with_vehicle
     from companion.control.tuning import load_tuning
     from companion.flight.config import AppConfig
     from companion.flight.mission import load_mission
@@ -127,7 +128,8 @@ async def fly_measured(connect_url: str, mission_name: str, controller: str, out
     try:
         summary = await fly(FlightOptions(
             connect_url=connect_url, mission=load_mission(mission_name), controller=controller,
-            tuning=load_tuning("default"), log_path=log_path, config=AppConfig()))
+            tuning=with_vehicle(load_tuning("default"), vehicle), log_path=log_path,
+            config=AppConfig()))
     finally:
         transport.close()
     log = read_flight_log(log_path)
@@ -178,6 +180,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--controller", default="mpc",
                    help="comma-separated: mpc, mpc-offset-free, lqr, pid, px4-position")
     p.add_argument("--truth-port", type=int, default=TRUTH_PORT)
+    p.add_argument("--vehicle", type=Path, help="vehicle TOML from `companion identify`")
     p.add_argument("--out", default="px4-output", help="folder for logs and figures")
     args = p.parse_args(argv)
     out = Path(args.out)
@@ -187,7 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for controller in args.controller.split(","):
             print(f"flying {mission_name} with {controller} ...", flush=True)
             results.append(asyncio.run(fly_measured(args.connect, mission_name, controller, out,
-                                                    args.truth_port)))
+                                                    args.truth_port, args.vehicle)))
             print(f"  {results[-1]['outcome']}", flush=True)
     (out / "px4-figures.json").write_text(json.dumps(results, indent=1))
     text = table(results)

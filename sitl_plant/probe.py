@@ -22,20 +22,13 @@ from typing import Sequence
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_plant.rotation import quat_from_euler
 from sitl_plant.step_response import (CLIMB_S, CLIMB_THRUST, HOVER_BEFORE_STEPS_S,
                                       PROBE_HOVER_THRUST, ProbeRecord, hold_of, probe_steps,
                                       reference_record, step_figures)
 
 SETPOINT_PERIOD_S = 0.02
 PROBE_SYSTEM_ID, PROBE_COMPONENT_ID = 245, 191
-
-
-def quat_from_euler_rad(roll: float, pitch: float, yaw: float = 0.0) -> list[float]:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
 
 
 class _Link:
@@ -92,7 +85,7 @@ def run_probe(port: int, amplitude_deg: float = 10.0, hold_s: float = 0.8,
         next_sp = 0.0
         while (now := time.monotonic()) < end:
             if now >= next_sp:
-                q = quat_from_euler_rad(math.radians(roll_deg), math.radians(pitch_deg))
+                q = quat_from_euler(math.radians(roll_deg), math.radians(pitch_deg), 0.0)
                 link.send(mavlink.MAVLink_set_attitude_target_message(
                     0, link.system_id, 1, 7, q, 0.0, 0.0, 0.0, thrust))
                 sp_rows.append((now, roll_deg, pitch_deg))

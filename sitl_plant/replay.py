@@ -16,7 +16,8 @@ import math
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl_plant.probe import PROBE_COMPONENT_ID, PROBE_SYSTEM_ID, quat_from_euler_rad
+from sitl_plant.probe import PROBE_COMPONENT_ID, PROBE_SYSTEM_ID
+from sitl_plant.rotation import quat_from_euler
 from sitl_plant.server import ServerOptions, build_session
 from sitl_plant.step_response import ProbeRecord, probe_steps, thrust_at
 from sitl_plant.streams import LINK_OFFBOARD
@@ -86,7 +87,7 @@ def replay(record: ProbeRecord, *, params: tuple[tuple[str, str], ...] = (),
             client.command(when - t0 + boot_s, *args)
         thrust = thrust_at(t, first_step) if hover_thrust is None else \
             thrust_at(t, first_step, hover_thrust)
-        q = quat_from_euler_rad(math.radians(roll_deg), math.radians(pitch_deg))
+        q = quat_from_euler(math.radians(roll_deg), math.radians(pitch_deg), 0.0)
         client.send(mavlink.MAVLink_set_attitude_target_message(
             0, session.system_id, 1, 7, q, 0.0, 0.0, 0.0, thrust), t - t0 + boot_s)
     client.run_until(float(sp[-1, 0]) - t0 + boot_s + 0.5)

@@ -41,8 +41,10 @@ PAPER_VEHICLE = ("MC_ROLL_P=12", "MC_PITCH_P=12", "MC_ROLLRATE_P=0.5", "MC_PITCH
                  "MC_ROLLRATE_D=0.01", "MC_PITCHRATE_D=0.01")
 """The paper's model takes the attitude as set at once: its cases fly the plant with PX4's
 roll and pitch gains at the top of PX4's ranges (a ±10° step: t63 112 ms, t90 142 ms, against
-263 / 416 ms with PX4's defaults; sitl-plant bench). On PX4's default gains the paper profile's
-6-state model limit-cycles, as it does on PX4 SITL."""
+258 / 410 ms with PX4's defaults: the medians of PX4's recorded probe replayed through the plant,
+``sitl_plant.replay.replay(reference_record(10), params=...)`` with these as ``NAME, VALUE``
+pairs). On PX4's default gains the paper profile's 6-state model limit-cycles, as it does on
+PX4 SITL."""
 
 CASES: dict[str, Case] = {c.name: c for c in (
     Case("paper-constant", "paper-constant", "paper", "paper", True, "step",

@@ -100,7 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duplicate-pct", type=float, default=0.0, metavar="PCT",
                    help="link impairment: datagram duplication, percent (default 0)")
     p.add_argument("--physics-rate-hz", type=float, default=500.0, metavar="HZ",
-                   help="physics step rate, simulated Hz (default 500)")
+                   help="physics step rate, simulated Hz, 250..20000 (default 500)")
+    p.add_argument("--tlog", default=None, metavar="FILE.tlog",
+                   help="telemetry log of every MAVLink frame in and out (QGC, MAVExplorer, "
+                        "pymavlink read it)")
+    p.add_argument("--log-max-mb", type=float, default=2048.0, metavar="MB",
+                   help="each log (--log, --tlog) stops at this size (default 2048)")
     return p
 
 
@@ -116,7 +121,7 @@ def _options(args: argparse.Namespace):
         params=tuple(args.param),
         impairment=ImpairmentConfig(loss_pct=args.loss_pct, latency_ms=args.latency_ms,
                                     jitter_ms=args.jitter_ms, duplicate_pct=args.duplicate_pct),
-        physics_rate_hz=args.physics_rate_hz)
+        physics_rate_hz=args.physics_rate_hz, tlog_path=args.tlog, log_max_mb=args.log_max_mb)
 
 
 async def _serve_until_signal(options) -> int:

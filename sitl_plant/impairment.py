@@ -8,10 +8,17 @@ both directions of both links, each with its own generator.
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass
 
 import numpy as np
+
+
+MAX_DELAY_MS = 10_000.0
+"""Largest latency or jitter (simulated ms): a link slower than this is a lost link."""
+MAX_IN_FLIGHT = 10_000
+"""Datagrams one direction of one link may hold in flight; more are dropped (counted)."""
 
 
 @dataclass(frozen=True)
@@ -35,8 +42,9 @@ class ImpairmentConfig:
                 raise ValueError(f"--{name.replace('_', '-')}: must be within [0, 100], got {value!r}")
         for name in ("latency_ms", "jitter_ms"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"--{name.replace('_', '-')}: must be >= 0, got {value!r}")
+            if not (math.isfinite(value) and 0.0 <= value <= MAX_DELAY_MS):
+                raise ValueError(f"--{name.replace('_', '-')}: must be within "
+                                 f"[0, {MAX_DELAY_MS:g}], got {value!r}")
 
     @property
     def active(self) -> bool:
@@ -52,6 +60,9 @@ class LinkImpairment:
         self._rng = rng
         self.lost = 0
         self.duplicated = 0
+        self.overflowed = 0
+        """Copies dropped because MAX_IN_FLIGHT were already in flight."""
+        self._in_flight: list[float] = []  # heap of the arrival times still ahead
 
     def arrivals(self, now_s: float) -> list[float]:
         """Arrival times (sim s) of the copies of a datagram sent at ``now_s``; [] if lost."""
@@ -64,10 +75,19 @@ class LinkImpairment:
         if cfg.duplicate_pct and rng.random() * 100.0 < cfg.duplicate_pct:
             copies = 2
             self.duplicated += 1
+        in_flight = self._in_flight
+        while in_flight and in_flight[0] <= now_s:
+            heapq.heappop(in_flight)
         times = []
         for _ in range(copies):
             delay_ms = cfg.latency_ms
             if cfg.jitter_ms:
                 delay_ms += cfg.jitter_ms * rng.standard_normal()
-            times.append(now_s + max(0.0, delay_ms) * 1e-3)
+            arrival = now_s + max(0.0, delay_ms) * 1e-3
+            if arrival > now_s:
+                if len(in_flight) >= MAX_IN_FLIGHT:
+                    self.overflowed += 1
+                    continue
+                heapq.heappush(in_flight, arrival)
+            times.append(arrival)
         return times

@@ -30,6 +30,7 @@ from sitl_plant.wind import WindProcess
 
 _TAKEOFF_BRAKE_MPS2 = 1.0
 MIN_PHYSICS_RATE_HZ = INNER_LOOP_RATE_HZ
+MAX_PHYSICS_RATE_HZ = 20_000.0  # 50 µs steps; beyond this a step costs more than it simulates
 """Lowest physics rate: the inner loop runs every ``round(rate / 250)`` physics steps, so at
 250 Hz (PX4 SIH's) whenever the physics rate is a multiple of 250 Hz (default 500 Hz)."""
 POSITION_CONTROL_RATE_HZ = 100.0
@@ -111,9 +112,11 @@ class Plant:
 
     def __init__(self, vehicle: VehicleParams, scenario: Scenario, *, seed: int = 0,
                  physics_rate_hz: float = 500.0, ground_level_m: float = 0.0) -> None:
-        if not (math.isfinite(physics_rate_hz) and physics_rate_hz >= MIN_PHYSICS_RATE_HZ):
-            raise ValueError(f"physics_rate_hz: must be >= {MIN_PHYSICS_RATE_HZ:g} (the inner "
-                             f"loop runs at it), got {physics_rate_hz!r}")
+        if not (math.isfinite(physics_rate_hz)
+                and MIN_PHYSICS_RATE_HZ <= physics_rate_hz <= MAX_PHYSICS_RATE_HZ):
+            raise ValueError(f"physics_rate_hz: must be within {MIN_PHYSICS_RATE_HZ:g}.."
+                             f"{MAX_PHYSICS_RATE_HZ:g} (the inner loop runs at the lower bound), "
+                             f"got {physics_rate_hz!r}")
         if not math.isfinite(ground_level_m):
             raise ValueError(f"ground_level_m: must be finite, got {ground_level_m!r}")
         self.vehicle = vehicle

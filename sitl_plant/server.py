@@ -4,7 +4,13 @@ The only place that reads a clock or touches a socket. Simulated time is
 ``(loop.time() - start) * speed_factor``; the session's timer is armed with ``loop.call_at``.
 Two UDP endpoints as PX4 SITL: the offboard-API link and the ground-station link. Optional
 seeded impairment delays, drops or duplicates datagrams in both directions (on simulated time).
-The ground-truth log is written as the physics runs and flushed twice a second.
+The ground-truth log is written as the physics runs and flushed twice a second; the optional
+``.tlog`` (``tlog.py``) gets every frame in and out as it passes.
+
+Work per event is bounded: one event never advances the physics by more than
+``MAX_STEPS_PER_EVENT`` steps. When the machine cannot keep up with ``--speed-factor`` the
+simulated clock slips (runs slower than asked, counted as "clock slips") instead of piling up
+steps, so memory stays flat and SIGINT/SIGTERM are served at once.
 """
 
 from __future__ import annotations
@@ -23,15 +29,19 @@ from sitl_plant.groundtruth_log import GroundTruthLog
 from sitl_plant.impairment import ImpairmentConfig, LinkImpairment
 from sitl_plant.params import (VEHICLE_PARAMS, coerce_param_text, parameter_specs,
                                parse_param_assignment)
-from sitl_plant.plant import Plant
+from sitl_plant.plant import MAX_PHYSICS_RATE_HZ, MIN_PHYSICS_RATE_HZ, Plant
 from sitl_plant.scenario import list_scenarios, load_scenario, wind_from_params
 from sitl_plant.session import PlantSession, SessionConfig
 from sitl_plant.streams import LINK_GCS, LINK_OFFBOARD, LINKS
 from sitl_plant.telemetry import Home
+from sitl_plant.tlog import TlogWriter, frames_of
 from sitl_plant.vehicle import load_vehicle, vehicle_with_params
 
 LOG_FLUSH_PERIOD_S = 0.5  # wall seconds
 MAX_CATCH_UP_WALL_S = 0.05  # a timer this late (wall) or less still sends every missed slot
+MAX_STEPS_PER_EVENT = 2000  # physics steps one event may run (~0.1 s of CPU at most)
+SPEED_FACTOR_RANGE = (0.01, 1000.0)
+DEFAULT_LOG_MAX_MB = 2048.0
 
 
 @dataclass(frozen=True)
@@ -70,12 +80,30 @@ class ServerOptions:
     """Link impairment for both directions of both links."""
     physics_rate_hz: float = 500.0
     """Physics step rate, Hz (simulated)."""
+    tlog_path: str | None = None
+    """Telemetry log (.tlog) of every frame in and out; None = none."""
+    log_max_mb: float = DEFAULT_LOG_MAX_MB
+    """Each log (ground truth, tlog) stops at this size, MB."""
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.speed_factor) and self.speed_factor > 0):
-            raise ValueError(f"--speed-factor: must be > 0, got {self.speed_factor!r}")
+        low, high = SPEED_FACTOR_RANGE
+        if not (math.isfinite(self.speed_factor) and low <= self.speed_factor <= high):
+            raise ValueError(f"--speed-factor: must be within {low:g}..{high:g}, "
+                             f"got {self.speed_factor!r}")
         if not 0 <= self.instance <= 200:
             raise ValueError(f"--instance: must be within 0..200, got {self.instance!r}")
+        if not (math.isfinite(self.physics_rate_hz)
+                and MIN_PHYSICS_RATE_HZ <= self.physics_rate_hz <= MAX_PHYSICS_RATE_HZ):
+            raise ValueError(f"--physics-rate-hz: must be within {MIN_PHYSICS_RATE_HZ:g}.."
+                             f"{MAX_PHYSICS_RATE_HZ:g}, got {self.physics_rate_hz!r}")
+        if self.log_rate_hz is not None and not (
+                math.isfinite(self.log_rate_hz) and 0 < self.log_rate_hz <= self.physics_rate_hz):
+            raise ValueError(f"--log-rate-hz: must be > 0 and at most the physics rate "
+                             f"({self.physics_rate_hz:g}), got {self.log_rate_hz!r}")
+        if not (math.isfinite(self.log_max_mb) and 0 < self.log_max_mb <= 1e6):
+            raise ValueError(f"--log-max-mb: must be within (0, 1e6], got {self.log_max_mb!r}")
+        if self.tlog_path is not None and self.tlog_path == self.log_path:
+            raise ValueError("--tlog and --log: must be different files")
 
     @property
     def ports(self) -> dict[str, tuple[int, int]]:
@@ -118,6 +146,11 @@ class SimClock:
         """Treat ``sim_s`` as reached (a timer that fired a hair early); returns now()."""
         self._last = max(self._last, sim_s)
         return self.now()
+
+    def slip_to(self, sim_s: float) -> None:
+        """Make ``sim_s`` the time now: the clock falls behind the wall (an overloaded host)."""
+        self._start = self._loop.time() - sim_s / self._speed
+        self._last = sim_s
 
 
 class _Endpoint(asyncio.DatagramProtocol):
@@ -176,7 +209,8 @@ def build_session(options: ServerOptions, *, unix_time_at_boot_s: float = 0.0) -
 class PlantServer:
     """Runs a :class:`PlantSession` on two UDP endpoints with a simulated clock."""
 
-    def __init__(self, options: ServerOptions, session: PlantSession) -> None:
+    def __init__(self, options: ServerOptions, session: PlantSession, *,
+                 err: TextIO = sys.stderr) -> None:
         self.options = options
         self.session = session
         self.send_errors = 0
@@ -192,6 +226,10 @@ class PlantServer:
         self._impair_out: dict[str, LinkImpairment] = {}
         self.local_addresses: dict[str, tuple[str, int]] = {}
         self.wall_start_s = 0.0
+        self.clock_slips = 0
+        self._tlog: TlogWriter | None = None
+        self._log_max_bytes = int(options.log_max_mb * 1e6)
+        self._err = err
 
     # --- life cycle -------------------------------------------------------------------------------
 
@@ -215,6 +253,8 @@ class PlantServer:
                 self._impair_out[link] = LinkImpairment(impairment, np.random.default_rng(seeds[2 * i + 1]))
         if self.options.log_path:
             self._open_log(self.options.log_path)
+        if self.options.tlog_path:
+            self._tlog = TlogWriter(Path(self.options.tlog_path).open("wb"), self._log_max_bytes)
         self._clock = SimClock(loop, self.options.speed_factor)
         self.wall_start_s = loop.time()
         self._on_timer()
@@ -238,13 +278,17 @@ class PlantServer:
             self._flush_handle.cancel()
             self._flush_handle = None
         if self._clock is not None:
-            self.session.handle_timer(self._clock.now())
-            self.session.datagrams_to_send(self._clock.now())
+            now = self._event_time()
+            self.session.handle_timer(now)
+            self._tlog_out(now, self.session.datagrams_to_send(now))
         self._write_log()
         if self._log_file is not None:
             self._log_file.flush()
             self._log_file.close()
             self._log_file = None
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
         for endpoint in self._endpoints.values():
             if endpoint.transport is not None:
                 endpoint.transport.close()
@@ -258,24 +302,42 @@ class PlantServer:
     def datagram_received(self, link: str, data: bytes, addr: tuple[str, int]) -> None:
         if self._clock is None:
             return
-        now = self._clock.now()
+        now = self._event_time()
         self._through(self._impair_in.get(link), now, self._deliver, link, data, addr)
 
     def _deliver(self, link: str, data: bytes, addr: tuple[str, int]) -> None:
-        now = self._clock.now()
+        now = self._event_time()
+        if self._tlog is not None:
+            self._tlog_write(now, frames_of(data))
         self.session.receive_datagram(data, link, addr, now)
         self._after_session(now)
 
     def _on_timer(self) -> None:
         self._timer = None
-        now = self._clock.advance_to(self._timer_sim_s) if math.isfinite(self._timer_sim_s) else self._clock.now()
+        if math.isfinite(self._timer_sim_s):
+            self._clock.advance_to(self._timer_sim_s)
+        now = self._event_time()
         self._timer_sim_s = math.inf
         self.session.handle_timer(now)
         self._after_session(now)
 
+    def _event_time(self) -> float:
+        """Sim time of the event being handled: the clock's, unless reaching it would take more
+        than MAX_STEPS_PER_EVENT physics steps; then the clock slips back to what can be run."""
+        now = self._clock.now()
+        limit = self.session.now + MAX_STEPS_PER_EVENT / self.options.physics_rate_hz
+        if now <= limit:
+            return now
+        self._clock.slip_to(limit)
+        self.clock_slips += 1
+        return limit
+
     def _after_session(self, now: float) -> None:
         self._send(now)
         self._write_log()
+        for text in self.session.pop_new_handler_errors():
+            print(f"sitl-plant: handler error (each kind is reported once): {text}",
+                  file=self._err, flush=True)
         self._arm_timer()
 
     def _arm_timer(self) -> None:
@@ -288,8 +350,23 @@ class PlantServer:
         self._timer = self._loop.call_at(self._clock.loop_time_at(when), self._on_timer)
 
     def _send(self, now: float) -> None:
-        for link, addr, data in self.session.datagrams_to_send(now):
+        out = self.session.datagrams_to_send(now)
+        self._tlog_out(now, out)
+        for link, addr, data in out:
             self._through(self._impair_out.get(link), now, self._sendto, link, data, addr)
+
+    def _tlog_out(self, now: float, out: list) -> None:
+        if self._tlog is not None and out:
+            self._tlog_write(now, [data for _, _, data in out])  # one frame per datagram
+
+    def _tlog_write(self, now: float, frames: list[bytes]) -> None:
+        tlog = self._tlog
+        was_full = tlog.full
+        tlog.write_frames(self.session.config.unix_time_at_boot_s + now, frames)
+        if tlog.full and not was_full:
+            print(f"sitl-plant: --tlog {self.options.tlog_path}: reached --log-max-mb "
+                  f"{self.options.log_max_mb:g}; no more frames are logged", file=self._err,
+                  flush=True)
 
     def _through(self, impair: LinkImpairment | None, now: float,
                  handle: Callable[[str, bytes, tuple[str, int]], None],
@@ -343,6 +420,13 @@ class PlantServer:
     def _periodic_flush(self) -> None:
         if self._log_file is not None:
             self._log_file.flush()
+            if self._log_file.tell() > self._log_max_bytes:
+                print(f"sitl-plant: --log {self.options.log_path}: reached --log-max-mb "
+                      f"{self.options.log_max_mb:g}; the ground-truth log ends here",
+                      file=self._err, flush=True)
+                self._log_file.close()
+                self._log_file = None
+                self._log = None
         self._flush_handle = self._loop.call_later(LOG_FLUSH_PERIOD_S, self._periodic_flush)
 
 
@@ -352,11 +436,12 @@ async def serve(options: ServerOptions, *, stop: asyncio.Event | None = None,
     session = build_session(options, unix_time_at_boot_s=time.time())
     server = PlantServer(options, session)
     stop = stop or asyncio.Event()
-    if options.log_path:
-        try:
-            Path(options.log_path).open("a", encoding="utf-8").close()
-        except OSError as exc:
-            raise ValueError(f"--log {options.log_path}: cannot write ({exc.strerror or exc})") from None
+    for flag, path in (("--log", options.log_path), ("--tlog", options.tlog_path)):
+        if path:
+            try:
+                Path(path).open("a", encoding="utf-8").close()
+            except OSError as exc:
+                raise ValueError(f"{flag} {path}: cannot write ({exc.strerror or exc})") from None
     try:
         await server.start()
     except OSError as exc:
@@ -371,13 +456,25 @@ async def serve(options: ServerOptions, *, stop: asyncio.Event | None = None,
         wall = loop.time() - server.wall_start_s
         sim = server.sim_time_s
         server.close()
-        c = session.counters
-        print(f"sitl-plant stopped: sim {sim:.2f} s in wall {wall:.2f} s; received "
-              f"{c.datagrams_received} datagrams ({c.malformed} malformed, {c.wrong_target} for "
-              f"other targets), sent {c.datagrams_sent}; setpoints {c.setpoints_accepted} "
-              f"accepted, {c.setpoints_rejected} rejected; failsafes {c.failsafes}; "
-              f"late timers {c.late_timers}"
-              + (f"; {c.handler_errors} handler errors, last: {session.last_handler_error}"
-                 if c.handler_errors else ""),
-              file=sys.stderr, flush=True)
+        print(exit_summary(server, sim, wall), file=sys.stderr, flush=True)
     return 0
+
+
+def exit_summary(server: PlantServer, sim_s: float, wall_s: float) -> str:
+    """The one-line summary printed on stderr when the plant stops."""
+    session = server.session
+    c = session.counters
+    foreign = sum(link.foreign_datagrams for link in session.links)
+    parts = [
+        f"sitl-plant stopped: sim {sim_s:.2f} s in wall {wall_s:.2f} s",
+        f"received {c.datagrams_received} datagrams ({c.malformed} malformed, {c.wrong_target} "
+        f"for other targets, {foreign} from senders other than the link's client)",
+        f"sent {c.datagrams_sent}",
+        f"setpoints {c.setpoints_accepted} accepted, {c.setpoints_rejected} rejected",
+        f"failsafes {c.failsafes}", f"late timers {c.late_timers}",
+        f"clock slips {server.clock_slips}",
+    ]
+    if c.handler_errors:
+        kinds = ", ".join(f"{kind} x{count}" for kind, (count, _) in session.handler_errors.items())
+        parts.append(f"{c.handler_errors} handler errors ({kinds})")
+    return "; ".join(parts)

@@ -243,11 +243,13 @@ class SessionDriver:
         self.codec = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.parser = mavlink.MAVLink(None)
         self.sent: list[tuple[float, str, object]] = []  # (sim time, link, message)
+        self.sent_to: list[tuple[str, tuple[str, int]]] = []  # (link, address), as self.sent
 
     def _collect(self) -> None:
-        for link, _addr, data in self.session.datagrams_to_send(self.now):
+        for link, addr, data in self.session.datagrams_to_send(self.now):
             for msg in self.parser.parse_buffer(data) or []:
                 self.sent.append((self.now, link, msg))
+                self.sent_to.append((link, addr))
 
     def run_until(self, t_s: float) -> None:
         """Fire every timer up to sim time ``t_s``."""
@@ -260,14 +262,16 @@ class SessionDriver:
             self._collect()
         self.now = max(self.now, t_s)
 
-    def deliver(self, message, link: str = "offboard", *, at: float | None = None) -> None:
-        """Run timers up to ``at`` (default now), then hand ``message`` (or raw bytes) in."""
+    def deliver(self, message, link: str = "offboard", *, at: float | None = None,
+                addr: tuple[str, int] = CLIENT) -> None:
+        """Run timers up to ``at`` (default now), then hand ``message`` (or raw bytes) in, as
+        sent from ``addr``."""
         if at is not None:
             self.run_until(at)
         data = message if isinstance(message, (bytes, bytearray)) else message.pack(self.codec)
         if not isinstance(message, (bytes, bytearray)):
             self.codec.seq = (self.codec.seq + 1) % 256
-        self.session.receive_datagram(bytes(data), link, self.CLIENT, self.now)
+        self.session.receive_datagram(bytes(data), link, addr, self.now)
         self._collect()
 
     def messages(self, type_name: str, *, link: str | None = None, since: float = -1.0) -> list:
@@ -276,6 +280,7 @@ class SessionDriver:
 
     def clear(self) -> None:
         self.sent.clear()
+        self.sent_to.clear()
 
     # message shorthands -------------------------------------------------------------------------
 

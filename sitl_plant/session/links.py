@@ -3,7 +3,9 @@
 * Telemetry streams at PX4's default rates per link (``streams.py``), built from one snapshot
   per deadline (``telemetry.py``); HEARTBEAT at 1 Hz per link: quadrotor, PX4, base_mode /
   custom_mode in PX4's encoding, system_status STANDBY / ACTIVE / CRITICAL (failsafe).
-* A link sends to whoever last talked to it (its configured peer until then).
+* A link sends to its configured peer until the first valid MAVLink frame arrives, then to that
+  frame's sender for good (PX4 keeps the client it first heard); later senders are heard (their
+  messages are handled, answers go to the peer) but not followed, and are counted.
 * STATUSTEXT goes only to links on which a ground-station (MAV_TYPE_GCS) heartbeat was heard.
 """
 
@@ -30,6 +32,17 @@ class Link:
     codec: LinkCodec
     schedule: StreamSchedule
     gcs_heard: bool = False
+    peer_heard: bool = False
+    """True once a valid frame fixed :attr:`peer`."""
+    foreign_datagrams: int = 0
+    """Datagrams with valid frames from a sender other than the peer (heard, not followed)."""
+
+    def hear(self, addr: Address) -> None:
+        """A datagram with at least one valid frame came from ``addr``."""
+        if not self.peer_heard:
+            self.peer, self.peer_heard = addr, True
+        elif addr != self.peer:
+            self.foreign_datagrams += 1
 
 
 class Links:

@@ -4,9 +4,10 @@ It owns the :class:`~sitl_plant.plant.Plant` and advances it to ``now`` before e
 physics, stream timers, the offboard proof-of-life and loss timeouts, failsafe and auto-disarm
 all run on the same simulated clock. Its own rules:
 
-* Malformed datagrams are counted and ignored; a handler that raises is counted, never fatal.
+* Malformed datagrams are counted and ignored; a handler that raises is counted per kind (message
+  type and exception), never fatal.
 * Messages with a target are filtered on target system/component (0 = broadcast).
-* A link answers whoever last sent to it. TIMESYNC requests are answered with sim time;
+* A link answers the first sender of a valid frame (``links.py``). TIMESYNC requests are answered with sim time;
   MISSION_REQUEST_LIST with an empty list (no missions, fences or rally points here).
 """
 
@@ -66,7 +67,9 @@ class PlantSession:
             self.params.set(name, value, force=True)
         self.system_id = int(self.params.get("MAV_SYS_ID"))
         self.counters = SessionCounters()
-        self.last_handler_error = ""
+        self.handler_errors: dict[str, tuple[int, str]] = {}
+        """Handler failures by kind ("MESSAGE: ExceptionType") -> (count, first text)."""
+        self._new_handler_errors: list[str] = []
 
         start = plant.time_s
         self._now = start
@@ -114,10 +117,11 @@ class PlantSession:
         """
         self.handle_timer(now)
         state = self.links[link]
-        state.peer = addr
         self.counters.datagrams_received += 1
         decoded = state.codec.decode(data)
         self.counters.malformed += decoded.malformed
+        if decoded.messages:
+            state.hear(addr)
         for message in decoded.messages:
             self.counters.messages_received += 1
             self._handle_message(message, state, now)
@@ -298,8 +302,20 @@ class PlantSession:
                 return
             handler(message, link, now)
         except Exception as exc:  # a bug must not stop the vehicle; counted and kept for the log
-            self.counters.handler_errors += 1
-            self.last_handler_error = f"{message.get_type()}: {type(exc).__name__}: {exc}"
+            self._record_handler_error(message, exc)
+
+    def _record_handler_error(self, message: Message, exc: Exception) -> None:
+        self.counters.handler_errors += 1
+        kind = f"{message.get_type()}: {type(exc).__name__}"
+        count, text = self.handler_errors.get(kind, (0, f"{kind}: {exc}"))
+        if count == 0:
+            self._new_handler_errors.append(text)
+        self.handler_errors[kind] = (count + 1, text)
+
+    def pop_new_handler_errors(self) -> list[str]:
+        """Texts of the handler-error kinds first seen since the last call (to log each once)."""
+        new, self._new_handler_errors = self._new_handler_errors, []
+        return new
 
     def _targets_us(self, target_system: int, target_component: int) -> bool:
         ok = (target_system in (0, self.system_id)

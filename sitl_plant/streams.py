@@ -80,8 +80,10 @@ DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
 #: Every message the plant can stream (and send once on REQUEST_MESSAGE).
 STREAMABLE = frozenset(msg_id for rates in DEFAULT_RATES_HZ.values() for msg_id in rates)
 
-#: Fastest interval a SET_MESSAGE_INTERVAL may ask for (PX4 caps streams at the loop rate).
-MIN_INTERVAL_S = 0.001
+#: Fastest a stream runs: PX4's MAVLink main loop sleeps 10e6 / datarate µs, at least 1500 µs
+#: (SITL's links run at 4 MB/s, so they are at that floor); a shorter interval is accepted and
+#: streamed at the loop's rate, as PX4 does.
+MIN_INTERVAL_S = 0.0015
 
 
 @dataclass
@@ -108,7 +110,7 @@ class StreamSchedule:
     def set_interval(self, msg_id: int, interval_us: float, now: float) -> bool:
         """Apply SET_MESSAGE_INTERVAL; return False if the plant cannot stream ``msg_id``.
 
-        ``interval_us``: > 0 interval in microseconds, 0 = the link's default, -1 = stop.
+        ``interval_us``: > 0 interval in microseconds, 0 = the link's default, < 0 = stop.
         """
         if msg_id not in STREAMABLE or not math.isfinite(interval_us):
             return False

@@ -46,3 +46,138 @@ def test_a_later_sender_is_heard_but_not_followed():
     assert d.session.link_peer("offboard") == CLIENT
     assert d.session.links["offboard"].foreign_datagrams == 1
     assert d.session.link_peer("gcs") != CLIENT  # each link has its own client
+
+
+# --- stream intervals ------------------------------------------------------------------------
+
+SET_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+GET_INTERVAL = mavlink.MAV_CMD_GET_MESSAGE_INTERVAL
+ACCEPTED, FAILED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_FAILED
+LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+
+def _count(d: SessionDriver, name: str, t0: float, t1: float, link: str = "offboard") -> int:
+    return sum(1 for t, lk, m in d.sent if m.get_type() == name and lk == link and t0 <= t < t1)
+
+
+def test_heartbeat_cannot_be_switched_off_or_sped_up():
+    d = SessionDriver(make_session())
+    assert d.command(SET_INTERVAL, 0, -1) == [FAILED]
+    assert d.command(SET_INTERVAL, 0, 1000, link="gcs") == [FAILED]
+    d.run_until(5.0)
+    for link in ("offboard", "gcs"):
+        assert _count(d, "HEARTBEAT", 0.0, 5.0, link) == 5
+
+
+def test_interval_requests_are_judged_as_px4_judges_them():
+    d = SessionDriver(make_session())
+    assert d.command(SET_INTERVAL, LPN, 20000, 1) == [FAILED]          # param3 must be 0
+    assert d.command(SET_INTERVAL, LPN, 20000, 0, 0, 0, 0, 2) == [FAILED]  # so must param7
+    assert d.command(SET_INTERVAL, 70000, 1000) == [FAILED]           # no such message
+    assert d.command(SET_INTERVAL, float("nan"), 1000) == [FAILED]
+    assert d.command(SET_INTERVAL, LPN, float("nan")) == [ACCEPTED]  # NaN: the default
+    d.command(GET_INTERVAL, LPN)
+    assert d.messages("MESSAGE_INTERVAL")[-1].interval_us == 33333
+    assert d.command(SET_INTERVAL, LPN, 1) == [ACCEPTED]  # 1 µs: streamed at PX4's loop floor
+    start = d.now
+    d.run_until(start + 1.0)
+    assert 600 <= _count(d, "LOCAL_POSITION_NED", start, start + 1.0) <= 670
+
+
+def test_get_message_interval_always_answers_with_a_16_bit_id():
+    d = SessionDriver(make_session())
+    for param, msg_id, interval_us in ((0, 0, 1_000_000), (99999, 99999 & 0xFFFF, 0),
+                                       (70000, 70000 & 0xFFFF, 0), (float("inf"), 0, 1_000_000),
+                                       (65536 + LPN, LPN, 33333)):
+        d.clear()
+        assert d.command(GET_INTERVAL, param) == [ACCEPTED], param
+        reply = d.messages("MESSAGE_INTERVAL")[-1]
+        assert (reply.message_id, reply.interval_us) == (msg_id, interval_us), param
+    assert d.session.counters.handler_errors == 0
+
+
+# --- parameter lists -------------------------------------------------------------------------
+
+def _list_request() -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_param_request_list_message(1, 1)
+
+
+def test_a_datagram_of_list_requests_costs_one_paced_list():
+    d = SessionDriver(make_session())
+    n_params = len(d.session.params)
+    frames = b"".join(bytes(_list_request().pack(d.codec)) for _ in range(1000))
+    start = d.now
+    d.deliver(frames)
+    assert len(d.messages("PARAM_VALUE")) == 20  # the first batch at once
+    d.run_until(start + 0.015)
+    assert len(d.messages("PARAM_VALUE")) == 40  # the next one 10 ms later
+    d.run_until(start + 5.0)
+    indices = [m.param_index for m in d.messages("PARAM_VALUE")]
+    assert indices == list(range(n_params))
+
+
+def test_a_repeated_list_request_does_not_restart_the_list():
+    d = SessionDriver(make_session())
+    d.deliver(_list_request())
+    d.run_until(d.now + 0.012)
+    assert 0 < len(d.messages("PARAM_VALUE")) < len(d.session.params)  # under way
+    d.deliver(_list_request())
+    d.run_until(d.now + 2.0)
+    indices = [m.param_index for m in d.messages("PARAM_VALUE")]
+    assert indices == list(range(len(d.session.params)))
+    d.clear()
+    d.deliver(_list_request())  # a request after the list ended starts a new one
+    d.run_until(d.now + 2.0)
+    assert len(d.messages("PARAM_VALUE")) == len(d.session.params)
+
+
+# --- commands ---------------------------------------------------------------------------------
+
+HOSTILE_PARAMS = (float("nan"), float("inf"), float("-inf"), 1e38, -1e38, 3e9, -0.0)
+KNOWN_COMMANDS = (
+    mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF,
+    mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_DO_FLIGHTTERMINATION,
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_REQUEST_MESSAGE,
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_GET_HOME_POSITION,
+    mavlink.MAV_CMD_INJECT_FAILURE, SET_INTERVAL, GET_INTERVAL, 31999,
+)
+
+
+def test_every_command_gets_its_ack_whatever_its_params():
+    d = SessionDriver(make_session())
+    for command in KNOWN_COMMANDS:
+        for value in HOSTILE_PARAMS:
+            acks = d.command(command, *([value] * 7))
+            expected = 2 if command == mavlink.MAV_CMD_DO_SET_MODE else 1
+            assert len(acks) == expected, (command, value, acks)
+    assert d.session.counters.handler_errors == 0, d.session.handler_errors
+
+
+def test_every_command_int_gets_its_ack_whatever_its_params():
+    d = SessionDriver(make_session())
+    for command in KNOWN_COMMANDS:
+        for value in HOSTILE_PARAMS:
+            mark = len(d.sent)
+            d.deliver(mavlink.MAVLink_command_int_message(
+                1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, command, 0, 0,
+                value, value, value, value, 2**31 - 1, -2**31, value))
+            acks = [m for _, _, m in d.sent[mark:] if m.get_type() == "COMMAND_ACK"]
+            expected = 2 if command == mavlink.MAV_CMD_DO_SET_MODE else 1
+            assert len(acks) == expected, (command, value)
+    assert d.session.counters.handler_errors == 0, d.session.handler_errors
+
+
+def test_takeoff_below_home_is_taken_as_px4_takes_it():
+    d = SessionDriver(make_session())
+    d.gcs_heartbeat()
+    assert d.arm() == [ACCEPTED]
+    # MAVProxy's "takeoff 3": 3 m AMSL, far below home (488 m)
+    assert d.command(mavlink.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6, 3.0) == [ACCEPTED]
+    texts = [m.text for m in d.messages("STATUSTEXT")]
+    assert "Already higher than takeoff altitude" in texts
+    d.run_until(d.now + 5.0)
+    assert d.session.plant.landed and d.session.armed  # stays on the ground, armed
+    assert d.session.mode.px4_name == "AUTO.TAKEOFF"
+    d.run_until(d.now + 10.0)
+    assert not d.session.armed  # auto preflight disarm (COM_DISARM_PRFLT 10 s)
+    assert d.session.counters.handler_errors == 0

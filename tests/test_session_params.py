@@ -59,6 +59,7 @@ def test_unknown_name_gets_no_reply_and_index_reads_work():
 def test_request_list_sends_every_parameter_once_in_index_order():
     d = SessionDriver(make_session())
     d.deliver(mavlink.MAVLink_param_request_list_message(1, 1))
+    d.run_until(d.now + 1.0)
     values = d.messages("PARAM_VALUE")
     count = values[0].param_count
     assert [v.param_index for v in values] == list(range(count))

@@ -68,7 +68,7 @@ class Commander:
         self._taken_off_since_arming = False
         self._armed_at_s = start
         self._landed_since_s: float | None = start if plant.landed else None
-        self._takeoff_height_m = 0.0
+        self._takeoff_height_m: float | None = 0.0  # None: a take-off that stays on the ground
         self._rtl_landing = False
         self._hold_on_ground = False
         self._hold_point: tuple[float, float, float] | None = None  # next hold, else current position
@@ -140,7 +140,7 @@ class Commander:
 
         if not self.armed:
             return
-        if self.mode is FlightMode.AUTO_TAKEOFF:
+        if self.mode is FlightMode.AUTO_TAKEOFF and self._takeoff_height_m is not None:
             height = -plant.state.pos_ned_m[2]
             if height >= self._takeoff_height_m - TAKEOFF_DONE_MARGIN_M:
                 n, e, _ = vec(plant.state.pos_ned_m, 3)
@@ -209,16 +209,22 @@ class Commander:
         return ACK_ACCEPTED, None
 
     def takeoff(self, altitude_m: float, relative: bool, now: float) -> Result:
-        """AUTO.TAKEOFF to ``altitude_m`` (AMSL, or above home if ``relative``; NaN:
-        MIS_TAKEOFF_ALT)."""
+        """AUTO.TAKEOFF to ``altitude_m`` (AMSL, or above home if ``relative``), as PX4's
+        navigator: NaN (or ±inf) means MIS_TAKEOFF_ALT above the current height; a target below
+        the current height becomes the current height ("Already higher than takeoff altitude":
+        in the air the vehicle holds; on the ground it stays there, armed, until auto-disarm)."""
+        current = -float(self._plant.state.pos_ned_m[2])
         if math.isfinite(altitude_m):
             height = altitude_m if relative else altitude_m - self._config.home.alt_m
         else:
-            height = float(self._params.get("MIS_TAKEOFF_ALT"))
-        current = -float(self._plant.state.pos_ned_m[2])
+            height = current + float(self._params.get("MIS_TAKEOFF_ALT"))
         self.failsafe = False
-        if not self._plant.landed and current >= height - TAKEOFF_DONE_MARGIN_M:
-            self._set_mode(FlightMode.AUTO_LOITER, now)
+        if height < current + TAKEOFF_DONE_MARGIN_M:
+            if self._plant.landed:
+                self._takeoff_height_m = None
+                self._set_mode(FlightMode.AUTO_TAKEOFF, now)  # sits on the ground (PX4 does)
+            else:
+                self._set_mode(FlightMode.AUTO_LOITER, now)
             return ACK_ACCEPTED, "Already higher than takeoff altitude"
         self._takeoff_height_m = height
         self._set_mode(FlightMode.AUTO_TAKEOFF, now)
@@ -306,8 +312,10 @@ class Commander:
                 self._offboard.command(self._offboard.setpoint)
             else:
                 self._idle(yaw)
-        elif self.mode is FlightMode.AUTO_TAKEOFF:
+        elif self.mode is FlightMode.AUTO_TAKEOFF and self._takeoff_height_m is not None:
             plant.command_takeoff(self._takeoff_height_m)
+        elif self.mode is FlightMode.AUTO_TAKEOFF:
+            self._idle(yaw)
         elif self.mode is FlightMode.AUTO_LAND:
             plant.command_land()
         elif self.mode is FlightMode.AUTO_RTL:

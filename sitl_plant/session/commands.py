@@ -1,7 +1,12 @@
 """COMMAND_LONG / COMMAND_INT: decoding, dispatch to the commander and the links, COMMAND_ACK.
 
-* Commands are answered with COMMAND_ACK to the sender (DO_SET_MODE twice: ACCEPTED on receipt,
-  as PX4's receiver does, then the commander's result); an unknown command is UNSUPPORTED.
+* Every command is answered with COMMAND_ACK to the sender, whatever its parameters (NaN, inf,
+  huge): DO_SET_MODE twice (ACCEPTED on receipt, as PX4's receiver does, then the commander's
+  result); an unknown command is UNSUPPORTED; a handler that fails answers FAILED (and the
+  failure is counted by the session).
+* SET_MESSAGE_INTERVAL as PX4's receiver: FAILED for HEARTBEAT, for a message the plant cannot
+  stream and for non-zero param3/4/7; a NaN interval means the default. GET_MESSAGE_INTERVAL
+  takes the id modulo 2^16 (PX4 stores it in a uint16) and always answers.
 * A result's text goes out as STATUSTEXT: INFO when accepted, CRITICAL otherwise.
 * COMMAND_INT carries lat/lon as degE7 in x/y; GLOBAL_RELATIVE_ALT frames make z relative to home.
 * Manual-input modes (no RC here) are TEMPORARILY_REJECTED; only PX4 custom modes are accepted.
@@ -9,6 +14,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -60,6 +66,20 @@ class CommandHandler:
                  relative_alt: bool) -> None:
         self._counters.commands += 1
         sender = (message.get_srcSystem(), message.get_srcComponent())
+        try:
+            result, text = self._dispatch(command, p, link, sender, now, relative_alt)
+        except Exception:
+            self._ack(link, sender, command, ACK_FAILED)
+            raise
+        self._ack(link, sender, command, result)
+        if text:
+            severity = (mavlink.MAV_SEVERITY_INFO if result == ACK_ACCEPTED
+                        else mavlink.MAV_SEVERITY_CRITICAL)
+            self._links.statustext(severity, text)
+
+    def _dispatch(self, command: int, p: tuple, link: Link, sender: tuple[int, int], now: float,
+                  relative_alt: bool) -> Result:
+        """Carry out one command; its (MAV_RESULT, STATUSTEXT or None)."""
         commander = self._commander
         if command == mavlink.MAV_CMD_DO_SET_MODE:
             # PX4's receiver acks on receipt; the commander then acks with the result.
@@ -92,18 +112,23 @@ class CommandHandler:
                 _round(p[0]), _round(p[1]), _round(p[2]),
                 enabled=int(self._params.get("SYS_FAILURE_EN")) == 1)
         elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            ok = link.schedule.set_interval(_round(p[0]), p[1], now)
-            result, text = (ACK_ACCEPTED if ok else ACK_FAILED), None
+            result, text = self._set_message_interval(p, link, now), None
         elif command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-            self._send_message_interval(_round(p[0]), link)
+            msg_id = _round(p[0]) & 0xFFFF if math.isfinite(p[0]) else 0
+            self._send_message_interval(msg_id, link)
             result, text = ACK_ACCEPTED, None
         else:
             result, text = ACK_UNSUPPORTED, None
-        self._ack(link, sender, command, result)
-        if text:
-            severity = (mavlink.MAV_SEVERITY_INFO if result == ACK_ACCEPTED
-                        else mavlink.MAV_SEVERITY_CRITICAL)
-            self._links.statustext(severity, text)
+        return result, text
+
+    @staticmethod
+    def _set_message_interval(p: tuple, link: Link, now: float) -> int:
+        msg_id = _round(p[0])
+        unsupported_params = any(math.isfinite(v) and _round(v) != 0 for v in (p[2], p[3], p[6]))
+        if msg_id == streams.HEARTBEAT or unsupported_params:
+            return ACK_FAILED
+        interval_us = p[1] if math.isfinite(p[1]) else 0.0
+        return ACK_ACCEPTED if link.schedule.set_interval(msg_id, interval_us, now) else ACK_FAILED
 
     def _ack(self, link: Link, sender: tuple[int, int], command: int, result: int) -> None:
         self._links.send(link, mavlink.MAVLink_command_ack_message(command, result, 0, 0, *sender))
@@ -130,11 +155,9 @@ class CommandHandler:
         return ACK_ACCEPTED
 
     def _send_message_interval(self, msg_id: int, link: Link) -> None:
-        """MESSAGE_INTERVAL for ``msg_id`` on ``link``: us, -1 if stopped, 0 if not streamable."""
+        """MESSAGE_INTERVAL for ``msg_id`` (0..65535) on ``link``: µs, 0 if not streamed (PX4)."""
         interval = link.schedule.interval_s(msg_id)
-        interval_us = -1 if interval is None else int(round(interval * 1e6))
-        if msg_id not in streams.STREAMABLE:
-            interval_us = 0
+        interval_us = 0 if interval is None else int(round(interval * 1e6))
         self._links.send(link, mavlink.MAVLink_message_interval_message(msg_id, interval_us))
 
     def _autopilot_version(self) -> Message:

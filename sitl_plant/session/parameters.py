@@ -2,6 +2,8 @@
 
 * Parameters have PX4 names and types; INT32 values travel bytewise in PARAM_VALUE's float
   (``params.py``). Unknown names are not answered, as PX4.
+* PARAM_REQUEST_LIST is paced as PX4 paces it (20 values every 10 ms per link), so a datagram
+  of thousands of requests costs one list; repeats while a list is under way are ignored.
 * A PARAM_SET is answered with PARAM_VALUE on every link (PX4 announces a change everywhere);
   a refused one with a WARNING STATUSTEXT and the unchanged value to the sender only.
 * MC_* / IMU_* inner-loop gains take effect at the next inner-loop tick, as in PX4; SIH_*
@@ -12,6 +14,8 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -25,6 +29,19 @@ from sitl_plant.session.links import Link, Links
 if TYPE_CHECKING:
     from sitl_plant.plant import Plant
     from sitl_plant.scenario import Scenario
+
+PARAM_BATCH = 20
+"""PARAM_VALUEs per batch of a list: PX4's MavlinkParametersManager sends up to 20 per call on
+UDP, and is called about every 10 ms."""
+PARAM_BATCH_PERIOD_S = 0.01
+
+
+@dataclass
+class _ListProgress:
+    link: Link
+    index: int
+    next_due_s: float
+
 
 ScenarioLoader = Callable[[str], "Scenario"]
 """Bundled scenario name -> Scenario (``scenario.load_scenario``)."""
@@ -45,6 +62,7 @@ class ParameterService:
         """Bundled scenario names, indexed by SIM_WIND_SCEN."""
         self._scenario_loader = scenario_loader
         self._wind_builder = wind_builder
+        self._lists: dict[str, _ListProgress] = {}  # link name -> list under way
 
     def boot(self, overridden: set[str]) -> None:
         """Apply the wind that the boot values (``--param`` overrides) ask for."""
@@ -64,9 +82,28 @@ class ParameterService:
             self._links.send(link, self.param_value(name))
 
     def on_param_request_list(self, message: Message, link: Link, now: float) -> None:
-        """Every parameter, in index (name) order."""
-        for name in self._params.names:
-            self._links.send(link, self.param_value(name))
+        """Every parameter, in index (name) order, paced (:meth:`send_due`); a request while a
+        list is under way on this link changes nothing."""
+        if link.name not in self._lists:
+            self._lists[link.name] = _ListProgress(link, 0, now)
+            self.send_due(now)
+
+    def next_due_s(self) -> float:
+        """Sim time at which the next batch of a parameter list is due (inf if none)."""
+        return min((p.next_due_s for p in self._lists.values()), default=math.inf)
+
+    def send_due(self, now: float) -> None:
+        """Send the batches of the parameter lists that are due at ``now``."""
+        names = self._params.names
+        for key, progress in list(self._lists.items()):
+            if progress.next_due_s > now:
+                continue
+            end = min(progress.index + PARAM_BATCH, len(names))
+            for name in names[progress.index:end]:
+                self._links.send(progress.link, self.param_value(name))
+            progress.index, progress.next_due_s = end, now + PARAM_BATCH_PERIOD_S
+            if end >= len(names):
+                del self._lists[key]
 
     def on_param_set(self, message: Message, link: Link, now: float) -> None:
         """Write one parameter (unknown names are ignored) and announce the result."""

@@ -267,7 +267,8 @@ class PlantSession:
     # ------------------------------------------------------------------ time
 
     def _earliest_deadline(self) -> float:
-        return min(self._next_supervision_s, self.links.next_due_s())
+        return min(self._next_supervision_s, self.links.next_due_s(),
+                   self.param_service.next_due_s())
 
     def _run_deadline(self, t: float) -> None:
         self._advance(t)
@@ -275,6 +276,7 @@ class PlantSession:
             self._next_supervision_s = t + SUPERVISION_PERIOD_S
         self.commander.supervise(t)
         self.links.send_due(t, self.snapshot)
+        self.param_service.send_due(t)
 
     def _advance(self, now: float) -> None:
         if now <= self._now:

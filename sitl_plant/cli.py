@@ -104,6 +104,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tlog", default=None, metavar="FILE.tlog",
                    help="telemetry log of every MAVLink frame in and out (QGC, MAVExplorer, "
                         "pymavlink read it)")
+    p.add_argument("--signing-key-file", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key: PX4's mavlink-signing-key.bin (32-byte key + "
+                        "8-byte timestamp) or a bare 32-byte key; with --param MAV_SIGN_CFG=1 "
+                        "(or 2) unsigned frames are dropped")
     p.add_argument("--log-max-mb", type=float, default=2048.0, metavar="MB",
                    help="each log (--log, --tlog) stops at this size (default 2048)")
     return p
@@ -121,7 +125,8 @@ def _options(args: argparse.Namespace):
         params=tuple(args.param),
         impairment=ImpairmentConfig(loss_pct=args.loss_pct, latency_ms=args.latency_ms,
                                     jitter_ms=args.jitter_ms, duplicate_pct=args.duplicate_pct),
-        physics_rate_hz=args.physics_rate_hz, tlog_path=args.tlog, log_max_mb=args.log_max_mb)
+        physics_rate_hz=args.physics_rate_hz, tlog_path=args.tlog, log_max_mb=args.log_max_mb,
+        signing_key_file=args.signing_key_file)
 
 
 async def _serve_until_signal(options) -> int:

@@ -30,13 +30,20 @@ class Decoded:
 class LinkCodec:
     """Encoder and datagram decoder for one link (its own sequence numbers and parser)."""
 
-    def __init__(self, system_id: int, component_id: int) -> None:
+    def __init__(self, system_id: int, component_id: int, *, signer=None,
+                 link_id: int = 0) -> None:
+        """signer: an object with ``stamp_outgoing(encoder, link_id)`` (session.signing.Signing)
+        that makes the frames signed, or None."""
         self._encoder = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
+        self._signer = signer
+        self._link_id = link_id
 
     def encode(self, message) -> bytes:
-        """One MAVLink 2 frame; advances this link's sequence number."""
+        """One MAVLink 2 frame (signed if there is a signer); advances the sequence number."""
+        if self._signer is not None:
+            self._signer.stamp_outgoing(self._encoder, self._link_id)
         data = message.pack(self._encoder)
         self._encoder.seq = (self._encoder.seq + 1) % 256
         return bytes(data)

@@ -190,6 +190,9 @@ def parameter_specs(vehicle: VehicleParams, instance: int, scenario_names: list[
                   "5 hold, 6 terminate, 7 disarm", 0, 7),
         ParamSpec("COM_RC_IN_MODE", INT32, 3,
                   "Manual control input source (no RC exists in this plant)", 0, 4),
+        ParamSpec("MAV_SIGN_CFG", INT32, 0,
+                  "MAVLink signing (needs --signing-key-file): 0 optional, 1 required except on "
+                  "USB, 2 always required (the plant's links are UDP: 1 = 2)", 0, 2),
         ParamSpec("SYS_FAILURE_EN", INT32, 0,
                   "Failure injection: 1 accepts MAV_CMD_INJECT_FAILURE, 0 denies it", 0, 1),
         ParamSpec("COM_DISARM_LAND", REAL32, 2.0,

@@ -32,6 +32,7 @@ from sitl_plant.params import (VEHICLE_PARAMS, coerce_param_text, parameter_spec
 from sitl_plant.plant import MAX_PHYSICS_RATE_HZ, MIN_PHYSICS_RATE_HZ, Plant
 from sitl_plant.scenario import list_scenarios, load_scenario, wind_from_params
 from sitl_plant.session import PlantSession, SessionConfig
+from sitl_plant.session.signing import load_signing_key
 from sitl_plant.streams import LINK_GCS, LINK_OFFBOARD, LINKS
 from sitl_plant.telemetry import Home
 from sitl_plant.tlog import TlogWriter, frames_of
@@ -84,6 +85,8 @@ class ServerOptions:
     """Telemetry log (.tlog) of every frame in and out; None = none."""
     log_max_mb: float = DEFAULT_LOG_MAX_MB
     """Each log (ground truth, tlog) stops at this size, MB."""
+    signing_key_file: str | None = None
+    """PX4's mavlink-signing-key.bin (or a bare 32-byte key); MAV_SIGN_CFG 1/2 requires it."""
 
     def __post_init__(self) -> None:
         low, high = SPEED_FACTOR_RANGE
@@ -201,7 +204,8 @@ def build_session(options: ServerOptions, *, unix_time_at_boot_s: float = 0.0) -
         instance=options.instance, home=options.home,
         offboard_peer=(host, ports[LINK_OFFBOARD][1]), gcs_peer=(host, ports[LINK_GCS][1]),
         unix_time_at_boot_s=unix_time_at_boot_s, param_overrides=tuple(overrides),
-        max_catch_up_s=max(0.25, MAX_CATCH_UP_WALL_S * options.speed_factor))
+        max_catch_up_s=max(0.25, MAX_CATCH_UP_WALL_S * options.speed_factor),
+        signing_key=load_signing_key(options.signing_key_file) if options.signing_key_file else None)
     return PlantSession(plant, vehicle, config, scenario_names=names,
                         scenario_loader=load_scenario, wind_builder=wind_from_params)
 
@@ -474,6 +478,12 @@ def exit_summary(server: PlantServer, sim_s: float, wall_s: float) -> str:
         f"failsafes {c.failsafes}", f"late timers {c.late_timers}",
         f"clock slips {server.clock_slips}",
     ]
+    sc = session.signing.counters
+    if session.signing.key is not None:
+        parts.append(f"signing: {sc.unsigned_dropped} unsigned and {sc.bad_signature} wrongly "
+                     f"signed frames dropped, {sc.replayed} replays refused, "
+                     f"{sc.unsigned_allowed} let through unsigned (RADIO_STATUS, ADSB_VEHICLE, "
+                     f"COLLISION), {sc.setup_signing_ignored} SETUP_SIGNING ignored")
     if c.handler_errors:
         kinds = ", ".join(f"{kind} x{count}" for kind, (count, _) in session.handler_errors.items())
         parts.append(f"{c.handler_errors} handler errors ({kinds})")

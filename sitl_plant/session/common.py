@@ -8,6 +8,7 @@ from typing import Callable, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_plant.session.signing import SigningKey
 from sitl_plant.telemetry import Home
 
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
@@ -51,6 +52,8 @@ class SessionConfig:
     """A timer later than this (sim s) skips missed stream slots instead of sending them."""
     param_overrides: tuple[tuple[str, float | int], ...] = ()
     """(name, value) pairs applied at boot, read-only parameters included (``--param``)."""
+    signing_key: SigningKey | None = None
+    """MAVLink 2 signing key (``--signing-key-file``); MAV_SIGN_CFG says whether it is required."""
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_plant import telemetry
 from sitl_plant.mavlink_codec import LinkCodec, statustext_messages
 from sitl_plant.session.common import COMPONENT_ID, Address, Datagram, Message, SessionConfig
+from sitl_plant.session.signing import Signing
 from sitl_plant.streams import LINK_GCS, LINK_OFFBOARD, StreamSchedule
 from sitl_plant.telemetry import Snapshot
 
@@ -48,13 +49,14 @@ class Link:
 class Links:
     """The offboard-API and ground-station links and the datagrams queued on them."""
 
-    def __init__(self, config: SessionConfig, system_id: int, start_s: float) -> None:
+    def __init__(self, config: SessionConfig, system_id: int, start_s: float,
+                 signing: Signing) -> None:
+        def codec(link_id: int) -> LinkCodec:
+            return LinkCodec(system_id, COMPONENT_ID, signer=signing, link_id=link_id)
         self._links = {
-            LINK_OFFBOARD: Link(LINK_OFFBOARD, config.offboard_peer,
-                                LinkCodec(system_id, COMPONENT_ID),
+            LINK_OFFBOARD: Link(LINK_OFFBOARD, config.offboard_peer, codec(0),
                                 StreamSchedule(LINK_OFFBOARD, start_s)),
-            LINK_GCS: Link(LINK_GCS, config.gcs_peer, LinkCodec(system_id, COMPONENT_ID),
-                           StreamSchedule(LINK_GCS, start_s)),
+            LINK_GCS: Link(LINK_GCS, config.gcs_peer, codec(1), StreamSchedule(LINK_GCS, start_s)),
         }
         self._outbox: list[Datagram] = []
         self._statustext_id = 0

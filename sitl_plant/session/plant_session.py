@@ -29,6 +29,7 @@ from sitl_plant.session.failures import SensorFailures
 from sitl_plant.session.links import Link, Links
 from sitl_plant.session.offboard import OffboardTracker
 from sitl_plant.session.parameters import ParameterService, ScenarioLoader, WindBuilder
+from sitl_plant.session.signing import Signing
 from sitl_plant.telemetry import Snapshot
 
 if TYPE_CHECKING:
@@ -75,7 +76,8 @@ class PlantSession:
         self._now = start
         self._next_supervision_s = start
         self._log_batches: list[tuple[list, LogStatus]] = []
-        self.links = Links(config, self.system_id, start)
+        self.signing = Signing(config.signing_key)
+        self.links = Links(config, self.system_id, start, self.signing)
         statustext = self.links.statustext
         self.battery = Battery(config.battery_capacity_mah, vehicle.thrust_max_n)
         self.failures = SensorFailures()
@@ -102,6 +104,7 @@ class PlantSession:
                 (True, self.offboard.on_unsupported_setpoint),
             mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT:
                 (True, self.offboard.on_unsupported_setpoint),
+            mavlink.MAVLINK_MSG_ID_SETUP_SIGNING: (False, self._on_setup_signing),
         }
 
         self.plant.command_motors_off()
@@ -120,9 +123,13 @@ class PlantSession:
         self.counters.datagrams_received += 1
         decoded = state.codec.decode(data)
         self.counters.malformed += decoded.malformed
-        if decoded.messages:
+        messages = decoded.messages
+        if messages and self.signing.required(int(self.params.get("MAV_SIGN_CFG"))):
+            self._observe_clock(now)
+            messages = [m for m in messages if self.signing.accept(m)]
+        if messages:
             state.hear(addr)
-        for message in decoded.messages:
+        for message in messages:
             self.counters.messages_received += 1
             self._handle_message(message, state, now)
         self.commander.supervise(now)
@@ -291,6 +298,12 @@ class PlantSession:
             self.battery.integrate(plant.state.rotor_thrust_n, self.commander.armed,
                                    plant.time_s - t0)
         self._now = now
+        self._observe_clock(now)
+
+    def _observe_clock(self, now: float) -> None:
+        """Keep the signing timestamp at the wall-clock time the simulated time stands for."""
+        if self.config.unix_time_at_boot_s:
+            self.signing.observe_time(self.config.unix_time_at_boot_s + now)
 
     # ------------------------------------------------------------------ incoming messages
 
@@ -335,6 +348,10 @@ class PlantSession:
         """No missions, fences or rally points here: an empty list, so ground stations move on."""
         self.links.send(link, mavlink.MAVLink_mission_count_message(
             message.get_srcSystem(), message.get_srcComponent(), 0, message.mission_type))
+
+    def _on_setup_signing(self, message: Message, link: Link, now: float) -> None:
+        """PX4 takes SETUP_SIGNING on USB links only; these are UDP (counted, ignored)."""
+        self.signing.counters.setup_signing_ignored += 1
 
     def _on_timesync(self, message: Message, link: Link, now: float) -> None:
         if message.tc1 == 0:  # a request: answer with our time, as PX4

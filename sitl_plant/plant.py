@@ -277,6 +277,14 @@ class Plant:
         self._vel_ff = (0.0, 0.0, self.vehicle.position_control.land_speed_mps)
         self._yaw_sp = self._yaw()
 
+    def command_descend(self) -> None:
+        """Emergency descent as PX4's Descend task: level (no horizontal control, so the wind
+        carries it), down at MPC_LAND_SPEED, rotors off once on the ground."""
+        self._enter("land")
+        self._pos_sp = (math.nan, math.nan, math.nan)
+        self._vel_ff = (math.nan, math.nan, self.vehicle.position_control.land_speed_mps)
+        self._yaw_sp = self._yaw()
+
     def command_takeoff(self, altitude_m: float) -> None:
         """Climb at MPC_TKO_SPEED to ``altitude_m`` above the ground and hold there."""
         if not (math.isfinite(altitude_m) and altitude_m > 0):

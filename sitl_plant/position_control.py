@@ -4,7 +4,8 @@ Position P → velocity setpoint (limited) → velocity PID → acceleration set
 (hover thrust maps to g, tilt limited) → attitude + collective thrust for the inner loop, exactly
 the cascade of PX4's ``PositionControl::_positionControl/_velocityControl/_accelerationControl``
 and ``bodyzToAttitude``. NED throughout; a NaN position component means "velocity only on this
-axis" as in PX4's trajectory setpoints.
+axis" as in PX4's trajectory setpoints, and a horizontal axis with NaN position and velocity is
+not controlled at all (acceleration 0: level, drifting with the wind, as PX4's Descend task).
 """
 
 from __future__ import annotations
@@ -68,16 +69,18 @@ class PositionController:
         vsp = [vel_ff_ned_mps[i] + (p.pos_p_per_s[i] * (pos_sp_ned_m[i] - pos_ned_m[i])
                                     if not math.isnan(pos_sp_ned_m[i]) else 0.0)
                for i in range(3)]
-        speed_xy = math.hypot(vsp[0], vsp[1])
+        speed_xy = math.hypot(vsp[0], vsp[1])  # NaN on an uncontrolled axis: no limit needed
         if speed_xy > p.vel_max_xy_mps:
             vsp[0] *= p.vel_max_xy_mps / speed_xy
             vsp[1] *= p.vel_max_xy_mps / speed_xy
         vsp[2] = max(-p.vel_max_up_mps, min(p.vel_max_down_mps, vsp[2]))
         self.velocity_setpoint_ned_mps = tuple(vsp)  # type: ignore[assignment]
 
-        # Velocity → acceleration setpoint.
-        err = [vsp[i] - vel_ned_mps[i] for i in range(3)]
-        acc = [p.vel_p_per_s[i] * err[i] + self._vel_int[i] - p.vel_d[i] * acc_ned_mps2[i]
+        # Velocity → acceleration setpoint (0 on an uncontrolled axis).
+        free = [math.isnan(vsp[i]) for i in range(3)]
+        err = [0.0 if free[i] else vsp[i] - vel_ned_mps[i] for i in range(3)]
+        acc = [0.0 if free[i] else
+               p.vel_p_per_s[i] * err[i] + self._vel_int[i] - p.vel_d[i] * acc_ned_mps2[i]
                for i in range(3)]
 
         # Acceleration → thrust vector (PX4 _accelerationControl), hover thrust ↔ g.

@@ -12,6 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from server_harness import LEVEL, MavClient, PlantProcess, free_udp_port, free_udp_socket
+from sitl_plant.vehicle import load_vehicle
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 TEMP_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -167,9 +168,12 @@ def test_offboard_loss_failsafe_holds_then_lands_per_com_obl_rc_act(tmp_path):
         assert failsafe[first_on] == 0
         last_rx = truth["sp_rx_t_s"][onset]
         assert 1.0 <= t[onset] - last_rx <= 1.1  # COM_OF_LOSS_T + 0.1 s
-    hold = (mode == "POSCTL")
+    # POSCTL without RC: PX4's emergency descent at MPC_LAND_SPEED (as measured on PX4 SITL)
+    hold = (mode == "POSCTL") & (t > t[mode == "POSCTL"][0] + 1.0)  # past the first second
     height = -truth["pos_d_m"][hold]
-    assert np.ptp(height) < 0.5 and height.min() > 0.5  # held in the air, did not sink
+    sink_mps = -np.polyfit(t[hold], height, 1)[0]
+    land_speed = load_vehicle(None).position_control.land_speed_mps
+    assert sink_mps == pytest.approx(land_speed, rel=0.1) and height.min() > 0.5
     assert truth["landed"][-1] == 1 and truth["armed"][-1] == 0
     assert "AUTO.LAND" in set(mode)
 

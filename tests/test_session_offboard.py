@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from pymavlink.dialects.v20 import common as mavlink
 
 from server_harness import LEVEL, SessionDriver, make_session, quat_from_euler
@@ -80,7 +82,7 @@ def test_thrust_above_hover_climbs_in_offboard_and_attitude_is_tracked():
     assert abs(target.thrust - 0.52) < 1e-6
 
 
-def test_offboard_loss_holds_position_within_loss_timeout():
+def test_offboard_loss_descends_in_position_mode_without_rc_as_px4_sitl():
     d = SessionDriver(make_session())
     _fly_offboard(d)
     last_sp = d.now
@@ -94,17 +96,26 @@ def test_offboard_loss_holds_position_within_loss_timeout():
     # failsafe entered within COM_OF_LOSS_T + 0.1 s: the first heartbeat/state after it shows it
     entered = [t for t, link, m in d.sent if m.get_type() == "STATUSTEXT"
                and "Failsafe" in m.text]
-    assert last_sp + 1.0 <= entered[0] <= last_sp + 1.1
+    assert last_sp + 1.0 <= entered[0] <= last_sp + 1.1 + 1e-6  # the 10 Hz check grid
+    # PX4 SITL (docs/plant-server.md): POSCTL cannot be flown without RC, so it descends at
+    # MPC_LAND_SPEED, still showing POSCTL + CRITICAL, lands, disarms COM_DISARM_LAND later and
+    # then shows the mode the user had chosen (OFFBOARD) again.
     height = -s.plant.state.pos_ned_m[2]
-    d.run_until(last_sp + 6.0)
-    assert abs(-s.plant.state.pos_ned_m[2] - height) < 0.5 and s.armed  # holds
+    d.run_until(last_sp + 4.0)
+    speed = (height - (-s.plant.state.pos_ned_m[2])) / 1.0
+    assert speed == pytest.approx(s.vehicle.position_control.land_speed_mps, rel=0.25)
+    assert s.mode is FlightMode.POSCTL and s.failsafe and s.armed
+    d.run_until(last_sp + 20.0)
+    assert s.plant.landed and not s.armed and s.mode is FlightMode.OFFBOARD
+    texts = [m.text for m in d.messages("STATUSTEXT", link="gcs", since=last_sp)]
+    assert "Disarmed by landing" in texts
 
 
 def test_offboard_loss_lands_when_com_obl_rc_act_is_4():
     d = SessionDriver(make_session("COM_OBL_RC_ACT=4"))
     _fly_offboard(d)
     last_sp = d.now
-    d.run_until(last_sp + 1.1)
+    d.run_until(last_sp + 1.15)
     assert d.session.mode is FlightMode.AUTO_LAND and d.session.failsafe
     d.run_until(last_sp + 12.0)
     assert d.session.plant.landed and not d.session.armed  # landed and auto-disarmed

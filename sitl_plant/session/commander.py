@@ -3,7 +3,10 @@
 * Outside OFFBOARD the plant flies its own modes (hold, take-off, land, return) with its
   internal position controller; a hold that reaches the ground idles there.
 * In OFFBOARD, no sign of life for COM_OF_LOSS_T starts the COM_OBL_RC_ACT failsafe
-  (system_status CRITICAL until a new mode is chosen).
+  (system_status CRITICAL until a new mode is chosen). Its default, position mode, cannot be
+  flown without RC (the sticks are missing): PX4 then descends level at MPC_LAND_SPEED without
+  holding position, still reporting POSCTL (ALTCTL), lands and disarms (measured on PX4 SITL:
+  docs/plant-server.md), and so does the plant.
 * Arming is refused without a setpoint stream in OFFBOARD, with a failed sensor, or in the air;
   ARM_DISARM with param2 = 21196 forces it. Disarming in the air is refused unless forced.
 * Landed for COM_DISARM_LAND after a flight (at low thrust) disarms, and armed on the ground
@@ -32,9 +35,9 @@ if TYPE_CHECKING:
 #: COM_OBL_RC_ACT values (PX4) -> the mode the failsafe flies. 6 (terminate) and 7 (disarm)
 #: stop the motors; both are honoured because a user chose them.
 OFFBOARD_LOSS_ACTIONS = {
-    0: FlightMode.POSCTL,       # position mode: hold (no RC here, sticks centred)
-    1: FlightMode.ALTCTL,       # altitude mode: hold (no RC here)
-    2: FlightMode.POSCTL,       # manual: impossible without RC, held as position mode
+    0: FlightMode.POSCTL,       # position mode: without RC PX4 descends (see _apply_mode)
+    1: FlightMode.ALTCTL,       # altitude mode: the same
+    2: FlightMode.POSCTL,       # manual: impossible without RC, flown as position mode
     3: FlightMode.AUTO_RTL,
     4: FlightMode.AUTO_LAND,
     5: FlightMode.AUTO_LOITER,
@@ -43,6 +46,7 @@ ACTION_TERMINATE = 6
 ACTION_DISARM = 7
 
 SUPERVISION_PERIOD_S = 0.02   # commander-style checks (take-off done, landed, disarm) at 50 Hz
+FAILSAFE_CHECK_PERIOD_S = 0.1  # PX4's commander evaluates its failsafe checks at 10 Hz
 TAKEOFF_DONE_MARGIN_M = 0.2   # take-off is complete within this of the target height
 LANDED_THRUST_FRACTION = 0.3  # auto-disarm on landing needs thrust below this x hover
 RTL_ARRIVAL_RADIUS_M = 0.5    # RTL starts to land within this of home (horizontally)
@@ -72,6 +76,7 @@ class Commander:
         self._rtl_landing = False
         self._hold_on_ground = False
         self._hold_point: tuple[float, float, float] | None = None  # next hold, else current position
+        self._mode_before_failsafe: FlightMode | None = None  # PX4 shows it again once disarmed
 
     # ------------------------------------------------------------------ what the wire shows
 
@@ -109,10 +114,13 @@ class Commander:
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
     def offboard_loss_deadline_s(self) -> float | None:
-        """Sim time at which the offboard-loss failsafe would start, if it is armed now."""
+        """Sim time at which the offboard-loss failsafe would start, if it is armed now: the
+        first of PX4's 10 Hz failsafe checks after COM_OF_LOSS_T without a sign of life
+        (PX4 SITL: "Failsafe activated" 1.056-1.06 s after the last setpoint at 1 s)."""
         last = self._offboard.last_sign_of_life_s
         if self.armed and self.mode is FlightMode.OFFBOARD and last is not None:
-            return last + self._loss_timeout_s + 1e-6
+            lost_at = last + self._loss_timeout_s + 1e-6
+            return math.ceil(lost_at / FAILSAFE_CHECK_PERIOD_S) * FAILSAFE_CHECK_PERIOD_S
         return None
 
     @property
@@ -133,9 +141,8 @@ class Commander:
             if self.armed and not self._taken_off_since_arming:
                 self._taken_off_since_arming = True
 
-        last = self._offboard.last_sign_of_life_s
-        if (self.armed and self.mode is FlightMode.OFFBOARD and last is not None
-                and now - last > self._loss_timeout_s):
+        loss_at = self.offboard_loss_deadline_s()
+        if loss_at is not None and now >= loss_at:
             self._offboard_lost(now)
 
         if not self.armed:
@@ -186,6 +193,7 @@ class Commander:
             self._set_mode(FlightMode.AUTO_LOITER, now, announce=False)
             self._disarm(now, "Disarmed by failsafe", keep_failsafe=True)
             return
+        self._mode_before_failsafe = self.mode
         target = OFFBOARD_LOSS_ACTIONS.get(action, FlightMode.POSCTL)
         self._statustext(mavlink.MAV_SEVERITY_CRITICAL,
                          f"Failsafe activated: offboard signal lost, switching to {target.px4_name}")
@@ -225,7 +233,8 @@ class Commander:
                 self._set_mode(FlightMode.AUTO_TAKEOFF, now)  # sits on the ground (PX4 does)
             else:
                 self._set_mode(FlightMode.AUTO_LOITER, now)
-            return ACK_ACCEPTED, "Already higher than takeoff altitude"
+            self._statustext(mavlink.MAV_SEVERITY_CRITICAL, "Already higher than takeoff altitude")
+            return ACK_ACCEPTED, None
         self._takeoff_height_m = height
         self._set_mode(FlightMode.AUTO_TAKEOFF, now)
         return ACK_ACCEPTED, None
@@ -326,6 +335,8 @@ class Commander:
         elif plant.landed:
             self._idle(yaw)
             self._hold_on_ground = True
+        elif self.mode in (FlightMode.POSCTL, FlightMode.ALTCTL):
+            plant.command_descend()  # a manual-input mode without RC: PX4's emergency descent
         else:
             pos = self._hold_point or vec(state.pos_ned_m, 3)
             plant.command_position(pos, yaw)
@@ -337,6 +348,9 @@ class Commander:
 
     def _disarm(self, now: float, reason: str, *, keep_failsafe: bool = False) -> None:
         self.armed = False
+        if self.failsafe and not keep_failsafe and self._mode_before_failsafe is not None:
+            self.mode = self._mode_before_failsafe  # as PX4: the user's mode once disarmed
+        self._mode_before_failsafe = None
         if not keep_failsafe:
             self.failsafe = False
         self._plant.command_motors_off()

@@ -109,8 +109,10 @@ def test_a_datagram_of_list_requests_costs_one_paced_list():
     start = d.now
     d.deliver(frames)
     assert len(d.messages("PARAM_VALUE")) == 20  # the first batch at once
-    d.run_until(start + 0.015)
-    assert len(d.messages("PARAM_VALUE")) == 40  # the next one 10 ms later
+    d.run_until(start + 0.017)
+    assert len(d.messages("PARAM_VALUE")) == 20
+    d.run_until(start + 0.019)
+    assert len(d.messages("PARAM_VALUE")) == 40  # the next one 18 ms later (~1100/s, PX4 SITL)
     d.run_until(start + 5.0)
     indices = [m.param_index for m in d.messages("PARAM_VALUE")]
     assert indices == list(range(n_params))
@@ -119,7 +121,7 @@ def test_a_datagram_of_list_requests_costs_one_paced_list():
 def test_a_repeated_list_request_does_not_restart_the_list():
     d = SessionDriver(make_session())
     d.deliver(_list_request())
-    d.run_until(d.now + 0.012)
+    d.run_until(d.now + 0.02)
     assert 0 < len(d.messages("PARAM_VALUE")) < len(d.session.params)  # under way
     d.deliver(_list_request())
     d.run_until(d.now + 2.0)

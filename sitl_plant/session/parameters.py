@@ -2,8 +2,10 @@
 
 * Parameters have PX4 names and types; INT32 values travel bytewise in PARAM_VALUE's float
   (``params.py``). Unknown names are not answered, as PX4.
-* PARAM_REQUEST_LIST is paced as PX4 paces it (20 values every 10 ms per link), so a datagram
-  of thousands of requests costs one list; repeats while a list is under way are ignored.
+* PARAM_REQUEST_LIST is paced as PX4 paces it (20 values per batch, about 1100 values/s per
+  link), so a datagram of thousands of requests costs one list. Repeats while a list is under
+  way are ignored (PX4 restarts the list from index 0 instead, so a client that keeps asking
+  never gets the end of it).
 * A PARAM_SET is answered with PARAM_VALUE on every link (PX4 announces a change everywhere);
   a refused one with a WARNING STATUSTEXT and the unchanged value to the sender only.
 * MC_* / IMU_* inner-loop gains take effect at the next inner-loop tick, as in PX4; SIH_*
@@ -32,8 +34,8 @@ if TYPE_CHECKING:
 
 PARAM_BATCH = 20
 """PARAM_VALUEs per batch of a list: PX4's MavlinkParametersManager sends up to 20 per call on
-UDP, and is called about every 10 ms."""
-PARAM_BATCH_PERIOD_S = 0.01
+UDP; on PX4 SITL a list ran at 1030-1100 values/s, so one batch every 18 ms."""
+PARAM_BATCH_PERIOD_S = 0.018
 
 
 @dataclass

@@ -161,3 +161,41 @@ def test_mavsdk_connects_arms_flies_offboard_and_lands(tmp_path):
     assert max(-float(row["pos_d_m"]) for row in rows) > 2.0
     assert int(rows[-1]["sp_rx_count"]) > 20 and rows[-1]["armed"] == "0"
     assert rows[-1]["landed"] == "1"
+
+
+async def _arm_through_mavsdk(listen_port: int) -> tuple[bool, float]:
+    """Connect, read a parameter, try to arm: (arm accepted, MPC_THR_HOVER)."""
+    from mavsdk.asyncio.plugins.action import ActionError
+    config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{listen_port}")
+        system = await mavsdk.first_autopilot(10.0)
+        assert system is not None, "MAVSDK did not discover the plant"
+        hover = -1.0
+        try:
+            hover = await asyncio.wait_for(ParamAsync(system).get_param_float("MPC_THR_HOVER"), 5.0)
+        except Exception:  # a dropped request: MAVSDK times out or raises its ParamError
+            pass
+        try:
+            await asyncio.wait_for(ActionAsync(system).arm(), 8.0)
+            return True, hover
+        except (ActionError, asyncio.TimeoutError):
+            return False, hover
+
+
+@pytest.mark.parametrize("sign_cfg", [0, 2])
+def test_mavsdk_against_a_signing_plant(tmp_path, sign_cfg):
+    """MAVSDK 4.1 cannot sign: it reads a signed vehicle's telemetry, and with signing required
+    (MAV_SIGN_CFG 2) its commands and parameter requests are dropped."""
+    key = tmp_path / "key.bin"
+    key.write_bytes(bytes(range(32)))
+    listen_port = free_udp_port()
+    with PlantProcess("--signing-key-file", str(key), "--param", f"MAV_SIGN_CFG={sign_cfg}",
+                      offboard_remote_port=listen_port, gcs_remote_port=free_udp_port()) as plant:
+        armed, hover = asyncio.run(asyncio.wait_for(_arm_through_mavsdk(listen_port), 40.0))
+        assert plant.stop() == 0
+    if sign_cfg == 0:
+        assert armed and hover == pytest.approx(HOVER, abs=1e-5)
+    else:
+        assert not armed and hover == -1.0
+        assert " 0 unsigned" not in plant.stderr  # it did drop MAVSDK's frames

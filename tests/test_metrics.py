@@ -291,3 +291,72 @@ def test_a_ramped_reference_is_not_a_step():
                           np.full(t.size, "mission"), wp)
     assert fm.axis("n").steps == 0 and math.isnan(fm.axis("n").rise_time_s)
     assert fm.rms_3d_m == 0.0
+
+
+# --- a response that moves before its step, and disturbance events (issue: preview-aware metrics)
+
+def early_first_order(tau_s: float, lead_s: float, t_step_s: float = 4.0, dt_s: float = 1e-3):
+    """A 0 -> 1 step at t_step_s whose first-order response starts lead_s before it."""
+    t = np.arange(0.0, 12.0, dt_s)
+    y = 1.0 - np.exp(-np.clip(t - (t_step_s - lead_s), 0.0, None) / tau_s)
+    return t, y
+
+
+@pytest.mark.parametrize("lead", [0.0, 0.3, 0.8])
+def test_rise_time_and_lead_of_a_response_that_starts_before_the_step(lead):
+    tau = 0.4
+    t, y = early_first_order(tau, lead)
+    r = m.step_response(t, y, t_step_s=4.0, initial=0.0, final=1.0)
+    assert r.rise_time_s == pytest.approx(tau * math.log(9), rel=1e-3)
+    # the 10 % level is reached tau*ln(10/9) after the response starts
+    assert r.lead_s == pytest.approx(lead - tau * math.log(10 / 9), abs=2e-3)
+
+
+def test_a_window_already_past_ten_percent_gives_nan_not_its_first_sample():
+    t, y = early_first_order(0.4, 0.8)
+    after = t >= 4.0  # the old clamp: only samples from the step on, already at 78 %
+    r = m.step_response(t[after], y[after], t_step_s=4.0, initial=0.0, final=1.0)
+    assert math.isnan(r.rise_time_s) and math.isnan(r.lead_s)
+
+
+def test_overshoot_stops_at_the_disturbance_onset():
+    zeta, wn = 0.5, 4.0
+    t, y = second_order(zeta, wn)
+    bumped = y + np.where(t >= 6.0, 0.5 * np.exp(-(t - 6.0)), 0.0)  # a gust's push after 6 s
+    expected = math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+    r = m.step_response(t, bumped, t_step_s=0.0, initial=0.0, final=1.0, disturbance_onset_s=6.0)
+    assert r.overshoot_m == pytest.approx(expected, rel=1e-3)
+    r_all = m.step_response(t, bumped, t_step_s=0.0, initial=0.0, final=1.0)
+    assert r_all.overshoot_m == pytest.approx(0.5, abs=0.01)  # what the old metric reported
+
+
+def test_disturbance_peak_and_recovery_from_the_onset():
+    t = np.arange(0.0, 10.0, 1e-3)
+    onset, a, tau, band = 3.0, 0.2, 0.5, 0.05
+    rise = 0.3  # the error ramps up for 0.3 s after the onset, then decays
+    e = np.where(t < onset, 0.0, np.where(t < onset + rise, a * (t - onset) / rise,
+                                         a * np.exp(-(t - onset - rise) / tau)))
+    d = m.disturbance_response(t, e, onset_s=onset, band_m=band)
+    assert d.peak_m == pytest.approx(a, rel=1e-3)
+    assert d.peak_after_s == pytest.approx(rise, abs=2e-3)
+    assert d.recovery_s == pytest.approx(rise + tau * math.log(a / band), abs=2e-3)
+
+
+def test_flight_metrics_times_a_previewed_step_and_its_gust_from_the_onset():
+    tau, lead = 0.3, 0.6
+    t = np.arange(0.0, 12.0, 0.002)
+    start, target = np.array([0.0, 0.0, -2.0]), np.array([1.0, 0.0, -2.0])
+    ref = np.where((t >= 4.0)[:, None], target, start)
+    resp = 1.0 - np.exp(-np.clip(t - (4.0 - lead), 0.0, None) / tau)
+    gust = np.where(t >= 7.0, 0.1 * np.exp(-(t - 7.0) / 0.5), 0.0)  # a push north at 7 s
+    pos = start + resp[:, None] * (target - start) + gust[:, None] * np.array([1.0, 0.0, 0.0])
+    wp = (t >= 4.0).astype(float)
+    fm = m.flight_metrics(t, pos, np.gradient(pos, t, axis=0), np.zeros(t.size),
+                          np.zeros(t.size), ref, np.full(t.size, "mission"), wp,
+                          disturbance_onsets_s=(7.0,))
+    n = fm.axis("n")
+    assert n.rise_time_s == pytest.approx(tau * math.log(9), rel=2e-3)
+    assert n.lead_s == pytest.approx(lead - tau * math.log(10 / 9), abs=3e-3)
+    assert n.overshoot_m < 1e-3  # the gust's push is not step overshoot
+    (d,) = fm.disturbances
+    assert d.onset_s == 7.0 and d.peak_m == pytest.approx(0.1, abs=2e-3)

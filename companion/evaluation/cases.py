@@ -16,6 +16,10 @@ from companion.flight.mission import Mission, Waypoint, load_mission
 CONTROLLERS = ("mpc", "mpc-offset-free", "lqr", "pid")
 """Controllers compared, in report order (pid = PX4-style cascaded position controller)."""
 
+PREVIEW = {"mpc": True, "mpc-offset-free": True, "lqr": False, "pid": False}
+"""Whether a controller sees the reference ahead (the MPC's N rows) or only the current one:
+the comparison is not like-for-like in this, and the report says so."""
+
 
 @dataclass(frozen=True)
 class Case:

@@ -76,9 +76,13 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
 
     Keys (``.<n|e|d>`` = per NED axis):
 
-    - step and tracking: rise_time_s, overshoot_m, overshoot_pct, settling_2pct_s,
+    - step and tracking: rise_time_s (from the true 10 % crossing), lead_s (how long before
+      the step that crossing came), overshoot_m and overshoot_pct (up to a disturbance onset),
+      settling_2pct_s,
       settling_5cm_s, ss_error_m, rms_m, hold_rms_m, max_abs_m (per axis); rms_3d_m,
       hold_rms_3d_m, max_3d_m, hold_max_3d_m, hold_std_3d_m, ss_error_3d_m, mission_s;
+      disturbance_peak_m and disturbance_recovery_s (3-D error from the onset of a gust — a
+      ground-truth wind force that starts from zero — to back within 5 cm; NaN without one);
     - limits and attitude: max_tilt_deg (mission), max_tilt_flight_deg (takeoff to landing),
       final_tilt_deg (last second), tilt_violation_s, vel_violation_s (per axis);
       attitude_lag_ms and attitude_error_rms_deg (true attitude against the setpoint the plant
@@ -93,12 +97,15 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
       sp_gap_ms_max, sp_rejected, failsafe (0/1).
     """
     from companion.evaluation.logs import flight_trace, read_flight_log, read_ground_truth
+    from companion.evaluation.metrics import disturbance_onsets_s
 
     flight = read_flight_log(flight_log)
     truth = read_ground_truth(truth_log)
     trace = flight_trace(flight, truth)
     out: dict[str, float] = {}
-    out.update(_tracking_figures(trace, tilt_limit_deg, velocity_limit_mps))
+    onsets = disturbance_onsets_s(truth["t_s"], np.column_stack(
+        [truth[f"wind_force_{axis}_n"] for axis in "ned"]))
+    out.update(_tracking_figures(trace, tilt_limit_deg, velocity_limit_mps, onsets))
     out.update(_attitude_figures(trace, truth))
     out.update(_input_figures(flight))
     out.update(_loop_figures(flight))
@@ -106,19 +113,24 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
     return {k: float(v) for k, v in out.items()}
 
 
-def _tracking_figures(trace, tilt_limit_deg: float, velocity_limit_mps: float
-                      ) -> dict[str, float]:
+def _tracking_figures(trace, tilt_limit_deg: float, velocity_limit_mps: float,
+                      onsets: tuple[float, ...]) -> dict[str, float]:
     from companion.evaluation.metrics import AXES
     from companion.evaluation.plot import trace_metrics
 
     out: dict[str, float] = {}
     for band, key in (("2%", "settling_2pct_s"), ("5cm", "settling_5cm_s")):
         fm = trace_metrics(trace, settling_band=band, tilt_limit_deg=tilt_limit_deg,
-                           velocity_limit_mps=velocity_limit_mps)
+                           velocity_limit_mps=velocity_limit_mps, disturbance_onsets_s=onsets)
         for a in fm.axes:
             out[f"{key}.{a.axis}"] = a.settling_time_s
+    nan = float("nan")
+    first = fm.disturbances[0] if fm.disturbances else None
+    out["disturbance_peak_m"] = first.peak_m if first else nan
+    out["disturbance_recovery_s"] = first.recovery_s if first else nan
     for a in fm.axes:
         out[f"rise_time_s.{a.axis}"] = a.rise_time_s
+        out[f"lead_s.{a.axis}"] = a.lead_s
         out[f"overshoot_m.{a.axis}"] = a.overshoot_m
         out[f"overshoot_pct.{a.axis}"] = a.overshoot_pct
         out[f"ss_error_m.{a.axis}"] = a.steady_state_error_m

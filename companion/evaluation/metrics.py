@@ -9,11 +9,19 @@ the same answer.
 Conventions
 -----------
 - A *step* goes from ``initial`` to ``final``; ``y`` is the response sampled at ``t_s``.
-- Rise time is the 10–90 % rise time: the time between the first crossing of the 10 % level and
-  the first crossing of the 90 % level after it, with linear interpolation between samples.
-  It does not depend on when the reference changed (a controller with preview may start early).
-- Overshoot is the largest excursion past ``final`` in the direction of the step: metres, and
-  per cent of the step size. No excursion past ``final`` gives 0.
+- Rise time is the 10–90 % rise time: the time between the true crossing of the 10 % level and
+  the first crossing of the 90 % level after it, with linear interpolation between samples. The
+  10 % crossing is searched wherever it falls, before the step too: a controller that previews
+  the reference starts early, and the window passed in must reach back before the step (the
+  previous segment) for it to be seen. How early is its own figure, the *lead*: the time from
+  the 10 % crossing to the step (positive when the response had moved before the step,
+  negative when it trailed it). A window that is past 10 % from its first sample does not
+  show the crossing: rise time and lead are NaN, never the window's first sample.
+- Overshoot is the largest excursion past ``final`` in the direction of the step, from the
+  step (or the 10 % crossing, if earlier) up to the onset of a disturbance event if one is
+  given: metres, and per cent of the step size. No excursion past ``final`` gives 0.
+- A disturbance event (a gust) is measured from its onset: the peak error and the recovery
+  time, until the error is back in the band for good.
 - Settling time is measured from ``t_step_s``: the earliest time after which the response stays
   within a band around ``final`` until the end of the window. The band is either ``"2%"`` of the
   step size or ``"5cm"`` (±0.05 m), chosen by the caller. NaN if the response never settles
@@ -39,12 +47,16 @@ __all__ = [
     "sample_weights_s",
     "time_mean",
     "crossing_time_s",
+    "rise_crossings_s",
     "rise_time_s",
     "overshoot",
     "settling_band_m",
     "settling_time_s",
     "steady_state_error",
     "step_response",
+    "DisturbanceResponse",
+    "disturbance_response",
+    "disturbance_onsets_s",
     "error_stats",
     "tilt_rad",
     "time_true_s",
@@ -76,7 +88,9 @@ class StepResponse:
     step_m: float
     """final − initial, metres (signed)."""
     rise_time_s: float
-    """10–90 % rise time, seconds."""
+    """10–90 % rise time, seconds (from the true 10 % crossing, before the step if so)."""
+    lead_s: float
+    """Step time minus the 10 % crossing time, seconds (> 0: moved before the step)."""
     overshoot_m: float
     """Excursion past the final value in the step's direction, metres (≥ 0)."""
     overshoot_pct: float
@@ -189,21 +203,41 @@ def crossing_time_s(t_s: np.ndarray, y: np.ndarray, level: float, *, rising: boo
     return float(t[i - 1] + frac * (t[i] - t[i - 1]))
 
 
-def rise_time_s(t_s: np.ndarray, y: np.ndarray, initial: float, final: float,
-                low: float = 0.1, high: float = 0.9) -> float:
-    """10–90 % (by default) rise time of a step from ``initial`` to ``final``, seconds, or NaN."""
+def rise_crossings_s(t_s: np.ndarray, y: np.ndarray, initial: float, final: float, *,
+                     t_step_s: float | None = None, low: float = 0.1, high: float = 0.9
+                     ) -> tuple[float, float]:
+    """(t_low, t_high): the true crossings of the 10 % and 90 % levels of a step, or NaN.
+
+    The low crossing is the first one after the last sample that had not yet reached it at or
+    before ``t_step_s`` (default: the window's end), so a response that starts before the step
+    is timed from where it really crossed; if every such sample is already past the level the
+    crossing is not in the window and both are NaN.
+    """
     t, v = _check_ty(t_s, y)
+    nan = float("nan")
     step = final - initial
     if step == 0.0 or t.size == 0:
-        return float("nan")
+        return nan, nan
     rising = step > 0
-    lo_level = initial + low * step
-    hi_level = initial + high * step
-    t_lo = crossing_time_s(t, v, lo_level, rising=rising)
+    lo_level, hi_level = initial + low * step, initial + high * step
+    before_low = (v < lo_level) if rising else (v > lo_level)
+    horizon = t.size if t_step_s is None else int(np.searchsorted(t, t_step_s, side="right"))
+    waiting = np.flatnonzero(before_low[:max(horizon, 1)])
+    if waiting.size == 0:
+        return nan, nan
+    t_lo = crossing_time_s(t, v, lo_level, rising=rising, start_index=int(waiting[-1]))
     if np.isnan(t_lo):
-        return float("nan")
+        return nan, nan
     start = int(np.searchsorted(t, t_lo, side="left"))
     t_hi = crossing_time_s(t, v, hi_level, rising=rising, start_index=max(start - 1, 0))
+    return t_lo, t_hi
+
+
+def rise_time_s(t_s: np.ndarray, y: np.ndarray, initial: float, final: float,
+                low: float = 0.1, high: float = 0.9, *, t_step_s: float | None = None) -> float:
+    """10–90 % (by default) rise time of a step from ``initial`` to ``final``, seconds, or NaN
+    (see :func:`rise_crossings_s`)."""
+    t_lo, t_hi = rise_crossings_s(t_s, y, initial, final, t_step_s=t_step_s, low=low, high=high)
     return float(t_hi - t_lo)
 
 
@@ -262,26 +296,77 @@ def steady_state_error(t_s: np.ndarray, y: np.ndarray, final: float, *,
 
 
 def step_response(t_s: np.ndarray, y: np.ndarray, *, t_step_s: float, initial: float,
-                  final: float, settling_band: str = "2%", ss_window_s: float = 1.0
-                  ) -> StepResponse:
-    """All step-response figures of one axis over the window given (step at ``t_step_s``).
+                  final: float, settling_band: str = "2%", ss_window_s: float = 1.0,
+                  disturbance_onset_s: float | None = None) -> StepResponse:
+    """All step-response figures of one axis (step at ``t_step_s``).
 
-    Pass the samples from the step to the end of its hold (before the next step).
-    ``settling_band`` is ``"2%"`` (of the step size) or ``"5cm"``.
+    Pass the samples of the hold before the step (so that a response that starts early is
+    seen) through the end of the step's own hold, before the next step. Overshoot stops at
+    ``disturbance_onset_s`` if given. ``settling_band`` is ``"2%"`` (of the step) or ``"5cm"``.
     """
     t, v = _check_ty(t_s, y)
     step = final - initial
     band = settling_band_m(step, settling_band)
-    over_m, over_pct = overshoot(v, initial, final)
+    t_lo, t_hi = rise_crossings_s(t, v, initial, final, t_step_s=t_step_s)
+    start = t_step_s if np.isnan(t_lo) else min(t_step_s, t_lo)
+    end = math.inf if disturbance_onset_s is None else disturbance_onset_s
+    over_m, over_pct = overshoot(v[(t >= start) & (t < end)], initial, final)
+    after = t >= t_step_s
     return StepResponse(
         step_m=float(step),
-        rise_time_s=rise_time_s(t, v, initial, final),
+        rise_time_s=float(t_hi - t_lo),
+        lead_s=float(t_step_s - t_lo),
         overshoot_m=over_m,
         overshoot_pct=over_pct,
-        settling_time_s=settling_time_s(t, v, final, t_step_s=t_step_s, band_m=band),
+        settling_time_s=settling_time_s(t[after], v[after], final, t_step_s=t_step_s,
+                                        band_m=band),
         settling_band_m=band,
-        steady_state_error_m=steady_state_error(t, v, final, window_s=ss_window_s),
+        steady_state_error_m=steady_state_error(t[after], v[after], final,
+                                                window_s=ss_window_s),
     )
+
+
+@dataclass(frozen=True)
+class DisturbanceResponse:
+    """How a hold rode out one disturbance event (a gust), from the event's onset."""
+
+    onset_s: float
+    peak_m: float
+    """Largest 3-D position error from the onset to the end of the hold, metres."""
+    peak_after_s: float
+    """When the peak came, seconds after the onset."""
+    recovery_s: float
+    """Seconds from the onset until the 3-D error is within ``band_m`` to the end of the hold
+    (NaN if it never is)."""
+    band_m: float
+
+
+def disturbance_response(t_s: np.ndarray, error_3d_m: np.ndarray, *, onset_s: float,
+                         band_m: float = BAND_5CM_M) -> DisturbanceResponse:
+    """Peak and recovery of the 3-D error after a disturbance starting at ``onset_s``; pass the
+    samples of the hold the event fell in (to its end)."""
+    t, e = _check_ty(t_s, error_3d_m)
+    sel = t >= onset_s
+    nan = float("nan")
+    if not sel.any():
+        return DisturbanceResponse(onset_s, nan, nan, nan, band_m)
+    ts, es = t[sel], np.abs(e[sel])
+    k = int(np.argmax(es))
+    recovery = settling_time_s(ts, es, 0.0, t_step_s=onset_s, band_m=band_m)
+    return DisturbanceResponse(onset_s, float(es[k]), float(ts[k] - onset_s), recovery, band_m)
+
+
+def disturbance_onsets_s(t_s: np.ndarray, force_ned_n: np.ndarray, *,
+                         threshold_n: float = 1e-6) -> tuple[float, ...]:
+    """Times at which a force that was zero becomes non-zero (a gust starting), seconds.
+
+    ``force_ned_n``: the plant's ground-truth wind force, one row per sample. A wind that
+    never stops (steady, turbulent, drag) has no onsets after its first sample."""
+    t = _as_1d("t_s", t_s)
+    f = np.asarray(force_ned_n, float).reshape(-1, 3)
+    on = np.linalg.norm(f, axis=1) > threshold_n
+    rising = np.flatnonzero(on[1:] & ~on[:-1]) + 1
+    return tuple(float(t[i]) for i in rising)
 
 
 def error_stats(t_s: np.ndarray, error: np.ndarray, mask: np.ndarray | None = None) -> ErrorStats:
@@ -489,6 +574,8 @@ class AxisMetrics:
     """Steps of at least ``min_step_m`` on this axis."""
     rise_time_s: float
     """Largest 10–90 % rise time over the steps; NaN if none, or if one never reached 90 %."""
+    lead_s: float
+    """Largest lead over the steps (time the 10 % crossing came before the step)."""
     overshoot_m: float
     overshoot_pct: float
     settling_time_s: float
@@ -533,6 +620,8 @@ class FlightMetrics:
     settling_band: str
     steps: tuple[tuple[int, str, StepResponse], ...]
     """(segment number, axis, response) of every step analysed."""
+    disturbances: tuple[DisturbanceResponse, ...] = ()
+    """One per disturbance onset that fell in the mission."""
 
     def axis(self, name: str) -> AxisMetrics:
         return self.axes[AXES.index(name)]
@@ -554,12 +643,17 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
                    settling_band: str = "2%", min_step_m: float = 0.2,
                    ss_window_s: float = 1.0, transient_s: float = 3.0,
                    tilt_limit_rad: float = float(np.radians(30.0)),
-                   velocity_limit_mps: float = 2.0) -> FlightMetrics:
+                   velocity_limit_mps: float = 2.0,
+                   disturbance_onsets_s: tuple[float, ...] = ()) -> FlightMetrics:
     """Figures of a whole flight from aligned arrays (e.g. a :class:`companion.evaluation.logs.FlightTrace`).
 
     Step figures cover every mission segment whose reference steps by at least ``min_step_m``
-    on an axis (not those where it moves along a path); the steady-state error is the mean over the last ``ss_window_s`` (at most half the
-    segment) of the mission's final segment. Phases are the companion's flight-log phases.
+    on an axis (not those where it moves along a path), each measured on the segment together
+    with the one before it (a response that starts before the step is timed from its true
+    10 % crossing); the steady-state error is the mean over the last ``ss_window_s`` (at most
+    half the segment) of the mission's final segment. ``disturbance_onsets_s`` (times of
+    disturbance events, e.g. a gust's start, on the same clock) end each step's overshoot
+    window and are measured from their onset. Phases are the companion's flight-log phases.
     """
     t = _as_1d("t_s", t_s)
     pos = np.asarray(pos_ned_m, float).reshape(-1, 3)
@@ -581,16 +675,19 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
     steps: list[tuple[int, str, StepResponse]] = []
     axes: list[AxisMetrics] = []
     err = pm - rm
+    onsets = sorted(float(x) for x in disturbance_onsets_s)
     for k, name in enumerate(AXES):
         responses = []
         for n, seg in enumerate(segments):
             step = seg.final_ned_m[k] - seg.initial_ned_m[k]
             if not seg.is_step or abs(step) < min_step_m:
                 continue
-            sl = slice(seg.start, seg.stop)
+            sl = slice(segments[n - 1].start if n > 0 else seg.start, seg.stop)
+            onset = next((x for x in onsets if seg.t_start_s <= x <= seg.t_end_s), None)
             resp = step_response(tm[sl], pm[sl, k], t_step_s=seg.t_start_s,
                                  initial=seg.initial_ned_m[k], final=seg.final_ned_m[k],
-                                 settling_band=settling_band, ss_window_s=ss_window_s)
+                                 settling_band=settling_band, ss_window_s=ss_window_s,
+                                 disturbance_onset_s=onset)
             responses.append(resp)
             steps.append((n, name, resp))
         if segments:
@@ -605,6 +702,7 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
         axes.append(AxisMetrics(
             axis=name, steps=len(responses),
             rise_time_s=_worst([r.rise_time_s for r in responses]),
+            lead_s=_worst([r.lead_s for r in responses]),
             overshoot_m=_worst([r.overshoot_m for r in responses]),
             overshoot_pct=_worst([r.overshoot_pct for r in responses]),
             settling_time_s=_worst([r.settling_time_s for r in responses]),
@@ -613,6 +711,12 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
             hold_std_m=float(math.sqrt(max(hold_stats.rms**2 - hold_stats.mean**2, 0.0)))))
 
     norm = np.linalg.norm(err, axis=1)
+    disturbances = []
+    for onset in onsets:
+        seg = next((s for s in segments if s.t_start_s <= onset <= s.t_end_s), None)
+        if seg is not None:
+            sl = slice(seg.start, seg.stop)
+            disturbances.append(disturbance_response(tm[sl], norm[sl], onset_s=onset))
     controlled = np.isin(ph, list(CONTROLLED_PHASES))
     tc = t[controlled]
     tilt = tilt_rad(roll[controlled], pitch[controlled])
@@ -633,6 +737,7 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
         velocity_violation_s=velocity_violation_s(tc, vel[controlled], velocity_limit_mps),
         settling_band=settling_band,
         steps=tuple(steps),
+        disturbances=tuple(disturbances),
     )
 
 

@@ -50,14 +50,15 @@ _UP = np.array([1.0, 1.0, -1.0])  # NED -> north, east, up
 
 
 def trace_metrics(trace: FlightTrace, *, settling_band: str = "2%",
-                  tilt_limit_deg: float = 30.0, velocity_limit_mps: float = 2.0
-                  ) -> FlightMetrics:
+                  tilt_limit_deg: float = 30.0, velocity_limit_mps: float = 2.0,
+                  disturbance_onsets_s: tuple[float, ...] = ()) -> FlightMetrics:
     """:func:`companion.evaluation.metrics.flight_metrics` of a trace."""
     return flight_metrics(trace.t_s, trace.pos_ned_m, trace.vel_ned_mps, trace.roll_rad,
                           trace.pitch_rad, trace.ref_ned_m, trace.phase, trace.waypoint_index,
                           source=trace.source, settling_band=settling_band,
                           tilt_limit_rad=math.radians(tilt_limit_deg),
-                          velocity_limit_mps=velocity_limit_mps)
+                          velocity_limit_mps=velocity_limit_mps,
+                          disturbance_onsets_s=disturbance_onsets_s)
 
 
 def analyse(flight: LogTable, truth: LogTable | None = None, *, settling_band: str = "2%",

@@ -83,6 +83,10 @@ def truth_ned_m(rows: np.ndarray, origin_t_s: float) -> tuple[np.ndarray, np.nda
     return t, np.column_stack([north, east, -(rows[:, 3] - alt0)])
 
 
+PRE_STEP_WINDOW_S = 2.0
+"""How far before the step the rise-time window reaches, s (the MPC's preview is 1-2 s)."""
+
+
 @dataclass(frozen=True)
 class Figures:
     rise_s: tuple[float, float, float]
@@ -101,9 +105,14 @@ def measure(t_s: np.ndarray, pos_m: np.ndarray, ref_t_s: np.ndarray, ref_m: np.n
     in_mission = mission[idx] & (t_s >= ref_t_s[0])
     t, p, r = t_s[in_mission], pos_m[in_mission], ref[in_mission]
     initial, final = r[0], r[-1]
+    # The rise is timed from its true 10 % crossing: the window reaches back before the step
+    # (a controller with preview starts early).
+    t_step = t[0]
+    lookback = (t_s >= t_step - PRE_STEP_WINDOW_S) & (t_s <= t[-1])
     rise, over = [], []
     for k in range(3):
-        rise.append(m.rise_time_s(t, p[:, k], initial[k], final[k]))
+        rise.append(m.rise_time_s(t_s[lookback], pos_m[lookback, k], initial[k], final[k],
+                                  t_step_s=t_step))
         over.append(m.overshoot(p[:, k], initial[k], final[k])[0] if final[k] != initial[k]
                     else math.nan)
     hold = t >= t[-1] - HOLD_WINDOW_S

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.evaluation.cases import CASES, FlightResult, expected_plain_offset_m
+from companion.evaluation.cases import CASES, PREVIEW, FlightResult, expected_plain_offset_m
 
 __all__ = [
     "EvaluationRun",
@@ -336,9 +336,11 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
             s = lambda k, **kw: _cell(_get(agg, case, "mpc", k), **kw)  # noqa: E731
             gust = case == "paper-gust"
             rows = [
-                ("10–90 % rise time n / e / d [s]", "< 1 s",
+                ("10–90 % rise time n / e / d [s] (from the true 10 % crossing)", "< 1 s",
                  " / ".join(s(f"rise_time_s.{a}") for a in "ned"), _yes(v["rise_met"])),
-                ("overshoot n / e / d [cm]", "0 or within 10 cm",
+                ("lead n / e / d [s]: 10 % reached before the step (preview)", "not reported",
+                 " / ".join(s(f"lead_s.{a}") for a in "ned"), ""),
+                ("overshoot n / e / d [cm] (before any gust)", "0 or within 10 cm",
                  " / ".join(s(f"overshoot_m.{a}", scale=100, digits=1) for a in "ned"),
                  _yes(v["overshoot_met"])),
                 ("settling time 2 % n / e / d [s]", "not reported",
@@ -347,6 +349,9 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
                  " / ".join(s(f"settling_5cm_s.{a}") for a in "ned"), ""),
                 ("disturbance rejected (ss error < 10 cm, no failsafe)", "all rejected",
                  f"ss error {s('ss_error_3d_m', scale=100, digits=1)} cm", _yes(v["rejected"])),
+                *([("gust: peak 3-D error from its onset [cm] / recovery to 5 cm [s]",
+                    "not reported", f"{s('disturbance_peak_m', scale=100, digits=1)} / "
+                    f"{s('disturbance_recovery_s')}", "")] if gust else []),
                 ("offset at the end (ss error 3-D) [cm]",
                  "none after the gust" if gust else "some remains (future work: LQI)",
                  s("ss_error_3d_m", scale=100, digits=1), ""),
@@ -371,7 +376,10 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
     # Controller comparison.
     lines += ["## Controllers in identical conditions", "",
               "Same plant seed, same mission, same wind for every controller of a case. "
-              "Ratios are to pid (PX4-style cascaded position control) on the same case.", ""]
+              "Ratios are to pid (PX4-style cascaded position control) on the same case. "
+              "Not like-for-like in one respect, shown in the *preview* column: the MPC sees "
+              "the reference N steps ahead and starts a step before it comes (its *lead*); "
+              "lqr and pid see only the current reference.", ""]
     for case in run.cases:
         if case not in agg:
             continue
@@ -390,7 +398,8 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
             vel = sum(_median(agg, case, ctl, f"vel_violation_s.{a}") for a in "ned")
             outcomes = sorted({r.outcome for r in main if r.spec.case == case
                                and r.spec.controller == ctl})
-            rows.append((ctl, "; ".join(outcomes), _num(rise),
+            rows.append((ctl, "yes" if PREVIEW.get(ctl) else "no", "; ".join(outcomes),
+                         _num(rise), s("lead_s.n"),
                          s("overshoot_m.n", scale=100, digits=1),
                          s("ss_error_3d_m", scale=100, digits=2),
                          s("rms_3d_m", scale=100, digits=1), s("hold_rms_3d_m", scale=100,
@@ -398,7 +407,8 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
                          s("hold_max_3d_m", scale=100, digits=1),
                          s("max_tilt_deg", digits=1), s("max_tilt_flight_deg", digits=1),
                          _num(vel, 2), s("tilt_violation_s"), _num(ratio)))
-        lines += _table(("controller", "outcome", "worst rise [s]", "overshoot n [cm]",
+        lines += _table(("controller", "preview", "outcome", "worst rise [s]", "lead n [s]",
+                         "overshoot n [cm]",
                          "ss error [cm]",
                          "RMS [cm]", "hold RMS [cm]", "hold max [cm]", "max tilt mission [deg]",
                          "max tilt flight [deg]",

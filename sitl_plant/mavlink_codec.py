@@ -2,7 +2,9 @@
 
 One datagram carries whole MAVLink frames. Each datagram is decoded on its own, so a truncated
 or corrupt datagram can never poison the next one; anything that is not a whole valid frame is
-counted as malformed.
+counted as malformed. A frame of a message id this dialect does not know is checked as the
+MAVLink C library checks it (CRC with extra byte 0): valid ones are counted as unknown, the rest
+as malformed; neither is a message (pymavlink hands such frames over unchecked).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ class Decoded:
     messages: list
     malformed: int
     """Count of bad frames or stray bytes runs (0 for a clean datagram)."""
+    unknown: int = 0
+    """Whole, CRC-valid frames of message ids this dialect does not know."""
 
 
 class LinkCodec:
@@ -55,12 +59,17 @@ class LinkCodec:
         parser.buf_index = 0
         parser.expected_length = mavlink.HEADER_LEN_V1 + 2
         messages = []
-        malformed = 0
+        malformed = unknown = 0
         try:
             frames = parser.parse_buffer(data) or []
             for frame in frames:
                 if isinstance(frame, mavlink.MAVLink_bad_data):
                     malformed += 1
+                elif isinstance(frame, mavlink.MAVLink_unknown):
+                    if _crc_ok_without_extra(bytes(frame.get_msgbuf())):
+                        unknown += 1
+                    else:
+                        malformed += 1
                 else:
                     messages.append(frame)
         except Exception:  # pymavlink raises assorted errors on hostile bytes
@@ -70,7 +79,20 @@ class LinkCodec:
         parser.buf = bytearray()
         parser.buf_index = 0
         parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-        return Decoded(messages, malformed)
+        return Decoded(messages, malformed, unknown)
+
+
+def _crc_ok_without_extra(frame: bytes) -> bool:
+    """The X.25 CRC of a frame of an unknown message, with CRC extra 0 (the C library's rule)."""
+    if len(frame) < 8:
+        return False
+    signed = frame[0] == mavlink.PROTOCOL_MARKER_V2 and frame[2] & mavlink.MAVLINK_IFLAG_SIGNED
+    end = len(frame) - 2 - (mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if signed else 0)
+    if end < 1:
+        return False
+    crc = mavlink.x25crc(frame[1:end])
+    crc.accumulate(b"\0")
+    return crc.crc == int.from_bytes(frame[end:end + 2], "little")
 
 
 def thrust_body_of(message) -> tuple[float, float, float]:

@@ -15,7 +15,8 @@ from typing import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl_plant.vehicle import INNER_LOOP_PARAM_RANGES, VehicleParams, px4_params_of
+from sitl_plant.vehicle import (INNER_LOOP_PARAM_RANGES, VehicleParams, inner_loop_param_range,
+                                px4_params_of)
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
@@ -199,6 +200,9 @@ def parameter_specs(vehicle: VehicleParams, instance: int, scenario_names: list[
                   "Auto-disarm this long after landing, s (<= 0: never)", -1.0, 20.0),
         ParamSpec("COM_DISARM_PRFLT", REAL32, 10.0,
                   "Auto-disarm if armed this long without taking off, s (<= 0: never)", -1.0, 60.0),
+        ParamSpec("COM_SPOOLUP_TIME", REAL32, 1.0,
+                  "Motor spool-up after arming, s (the preflight auto-disarm counts after it)",
+                  0.0, 30.0),
         ParamSpec("SIM_WIND_SPD", REAL32, 0.0, "Steady wind speed, m/s (N if SIM_WIND_ACTS=1)",
                   0.0, 50.0),
         ParamSpec("SIM_WIND_DIR", REAL32, 0.0,
@@ -250,7 +254,7 @@ def airframe_specs(vehicle: VehicleParams) -> list[ParamSpec]:
             specs.append(ParamSpec(name, REAL32, float(value), AIRFRAME_DESCRIPTIONS[name],
                                    0.0, None, read_only=True))
         else:
-            low, high = INNER_LOOP_PARAM_RANGES[name]
+            low, high = inner_loop_param_range(name)
             specs.append(ParamSpec(name, REAL32, float(value), AIRFRAME_DESCRIPTIONS[name],
                                    low, high))
     return specs

@@ -2,7 +2,11 @@
 
 PX4 runs one MAVLink instance per link, each in a mode with its own default rates: the offboard
 API link (UDP 14580 -> 14540) in *onboard* mode, the ground-station link (18570 -> 14550) in
-*normal* mode (``Mavlink::configure_streams_to_default``). SET_MESSAGE_INTERVAL changes one
+*normal* mode (``Mavlink::configure_streams_to_default``), which PX4 SITL's startup script
+(``ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink``) then raises to 50 Hz for ATTITUDE,
+ATTITUDE_QUATERNION, ATTITUDE_TARGET, GLOBAL_POSITION_INT and LOCAL_POSITION_NED (and
+POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, RC_CHANNELS, OPTICAL_FLOW_RAD, not streamed here):
+~370 messages/s measured on PX4 SITL's GCS link. SET_MESSAGE_INTERVAL changes one
 message's interval on the link it came in on; interval 0 restores the default, -1 stops it.
 """
 
@@ -61,15 +65,15 @@ DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
     },
     LINK_GCS: {
         HEARTBEAT: 1.0,
-        ATTITUDE: 15.0,
-        ATTITUDE_QUATERNION: 10.0,
-        GLOBAL_POSITION_INT: 5.0,
+        ATTITUDE: 50.0,
+        ATTITUDE_QUATERNION: 50.0,
+        GLOBAL_POSITION_INT: 50.0,
+        LOCAL_POSITION_NED: 50.0,
+        ATTITUDE_TARGET: 50.0,
         VFR_HUD: 4.0,
-        ATTITUDE_TARGET: 2.0,
         ALTITUDE: 1.0,
         EXTENDED_SYS_STATE: 1.0,
         GPS_RAW_INT: 1.0,
-        LOCAL_POSITION_NED: 1.0,
         SYS_STATUS: 1.0,
         BATTERY_STATUS: 0.5,
         ESTIMATOR_STATUS: 0.5,

@@ -43,6 +43,18 @@ INNER_LOOP_PARAM_RANGES: dict[str, tuple[float, float | None]] = {
 """PX4's ranges (min, max; None = no maximum) of the inner-loop parameters, from
 mc_att_control_params.c, mc_rate_control_params.c and the sensors module at PX4 a70a558."""
 
+UNBOUNDED_PARAM_CAP = 100.0
+"""Where PX4 gives no maximum, the plant still refuses values above this (100 times the
+largest PX4 default of any of them): a PARAM_SET of 1e38 would otherwise overflow the rate
+controller's arithmetic to inf and NaN."""
+
+
+def inner_loop_param_range(name: str) -> tuple[float, float]:
+    """(min, max) the plant accepts for an inner-loop parameter: PX4's, capped where PX4 has
+    no maximum."""
+    low, high = INNER_LOOP_PARAM_RANGES[name]
+    return low, UNBOUNDED_PARAM_CAP if high is None else high
+
 
 @dataclass(frozen=True)
 class AttitudeControlParams:
@@ -93,15 +105,17 @@ class AttitudeControlParams:
     """First-order low-pass on the derivative of the filtered gyro (the D term), Hz."""
 
     def __post_init__(self) -> None:
-        for name, (low, high) in INNER_LOOP_PARAM_RANGES.items():
+        for name in INNER_LOOP_PARAM_RANGES:
+            low, high = inner_loop_param_range(name)
             value = getattr(self, name.lower())
             check_finite(name.lower(), value)
             # a value that came as float32 (PARAM_SET) may sit just outside the decimal bound
-            slack = 2.0 ** -23 * max(abs(low), abs(high or 0.0))
-            if value < low - slack or (high is not None and value > high + slack):
-                bound = f"[{low:g}, {high:g}]" if high is not None else f">= {low:g}"
-                raise ConfigError(f"{name.lower()}: {value!r} is outside PX4's range {bound} "
-                                  f"({name})")
+            slack = 2.0 ** -23 * max(abs(low), abs(high))
+            if value < low - slack or value > high + slack:
+                whose = "PX4's range" if INNER_LOOP_PARAM_RANGES[name][1] is not None else \
+                    "the plant's range (PX4 gives no maximum)"
+                raise ConfigError(f"{name.lower()}: {value!r} is outside {whose} "
+                                  f"[{low:g}, {high:g}] ({name})")
 
     def px4_values(self) -> dict[str, float]:
         """The parameters by their PX4 names."""

@@ -34,6 +34,27 @@ def test_junk_does_not_take_the_link_the_first_valid_frame_does():
     assert _addresses(d) == {CLIENT}
 
 
+def _unknown_frame(crc_ok: bool) -> bytes:
+    """A MAVLink 2 frame of message id 0xEEEEEE (no such message), CRC right or wrong."""
+    header = bytes([0xFD, 0, 0, 0, 0, 1, 1]) + (0xEEEEEE).to_bytes(3, "little")
+    crc = mavlink.x25crc(header[1:])
+    crc.accumulate(b"\0")  # the C library's CRC extra for an unknown message
+    return header + (crc.crc if crc_ok else crc.crc ^ 0xFFFF).to_bytes(2, "little")
+
+
+def test_a_frame_of_an_unknown_message_takes_no_link():
+    # pymavlink returns such frames without checking their CRC: 12 junk bytes looked valid
+    d = SessionDriver(make_session())
+    default_peer = d.session.link_peer("offboard")
+    d.deliver(_unknown_frame(crc_ok=False), addr=JUNK_SENDER)
+    assert d.session.counters.malformed == 1
+    d.deliver(_unknown_frame(crc_ok=True), addr=JUNK_SENDER)
+    assert d.session.counters.unknown_messages == 1
+    assert d.session.link_peer("offboard") == default_peer
+    d.deliver(_heartbeat(), addr=CLIENT)
+    assert d.session.link_peer("offboard") == CLIENT
+
+
 def test_a_later_sender_is_heard_but_not_followed():
     d = SessionDriver(make_session())
     d.deliver(_heartbeat(), addr=CLIENT)
@@ -87,7 +108,7 @@ def test_interval_requests_are_judged_as_px4_judges_them():
 def test_get_message_interval_always_answers_with_a_16_bit_id():
     d = SessionDriver(make_session())
     for param, msg_id, interval_us in ((0, 0, 1_000_000), (99999, 99999 & 0xFFFF, 0),
-                                       (70000, 70000 & 0xFFFF, 0), (float("inf"), 0, 1_000_000),
+                                       (70000, 70000 & 0xFFFF, 0), (float("nan"), 0, 0),  # as PX4 SITL
                                        (65536 + LPN, LPN, 33333)):
         d.clear()
         assert d.command(GET_INTERVAL, param) == [ACCEPTED], param
@@ -181,5 +202,5 @@ def test_takeoff_below_home_is_taken_as_px4_takes_it():
     assert d.session.plant.landed and d.session.armed  # stays on the ground, armed
     assert d.session.mode.px4_name == "AUTO.TAKEOFF"
     d.run_until(d.now + 10.0)
-    assert not d.session.armed  # auto preflight disarm (COM_DISARM_PRFLT 10 s)
+    assert not d.session.armed  # auto preflight disarm (spool-up 1 s + COM_DISARM_PRFLT 10 s)
     assert d.session.counters.handler_errors == 0

@@ -181,3 +181,13 @@ def test_airframe_and_gains_given_at_start_make_the_vehicle():
         build_session(ServerOptions(params=(("MC_ROLLRATE_K", "9"),)))
     with pytest.raises(ValueError, match="SIH_MASS: must be > 0"):
         build_session(ServerOptions(params=(("SIH_MASS", "0"),)))
+
+
+def test_an_inner_loop_gain_without_a_px4_maximum_is_still_bounded():
+    d = SessionDriver(make_session())
+    before = d.session.params.get("MC_ROLLRATE_I")
+    replies = _set(d, "MC_ROLLRATE_I", 1e38, REAL32)
+    assert all(m.param_value == pytest.approx(before) for _, m in replies)
+    assert d.session.params.get("MC_ROLLRATE_I") == pytest.approx(before)
+    _set(d, "MC_ROLLRATE_I", 50.0, REAL32)  # large, but within the plant's cap: taken
+    assert d.session.params.get("MC_ROLLRATE_I") == pytest.approx(50.0)

@@ -25,9 +25,9 @@ def test_default_stream_rates_follow_px4_sitl_per_link():
     d = SessionDriver(make_session())
     d.run_until(4.0)
     expected = {  # (offboard Hz, gcs Hz)
-        "HEARTBEAT": (1, 1), "ATTITUDE": (100, 15), "ATTITUDE_QUATERNION": (50, 10),
-        "GLOBAL_POSITION_INT": (50, 5), "LOCAL_POSITION_NED": (30, 1), "ALTITUDE": (10, 1),
-        "ATTITUDE_TARGET": (10, 2), "GPS_RAW_INT": (8, 1), "SYS_STATUS": (5, 1),
+        "HEARTBEAT": (1, 1), "ATTITUDE": (100, 50), "ATTITUDE_QUATERNION": (50, 50),
+        "GLOBAL_POSITION_INT": (50, 50), "LOCAL_POSITION_NED": (30, 50), "ALTITUDE": (10, 1),
+        "ATTITUDE_TARGET": (10, 50), "GPS_RAW_INT": (8, 1), "SYS_STATUS": (5, 1),
         "EXTENDED_SYS_STATE": (5, 1), "BATTERY_STATUS": (0.5, 0.5), "HOME_POSITION": (0.5, 0.5),
     }
     for name, (offboard_hz, gcs_hz) in expected.items():
@@ -40,10 +40,10 @@ def test_default_stream_rates_follow_px4_sitl_per_link():
 def test_set_message_interval_is_per_message_and_per_link():
     d = SessionDriver(make_session())
     lpn = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-    assert d.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, 20000) == [ACCEPTED]  # 50 Hz
+    assert d.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, 100000) == [ACCEPTED]  # 10 Hz
     d.run_until(2.0)
-    assert _rate(d, "LOCAL_POSITION_NED", "offboard", 0.0, 2.0) == pytest.approx(50, rel=0.05)
-    assert _rate(d, "LOCAL_POSITION_NED", "gcs", 0.0, 2.0) == pytest.approx(1, rel=0.5)
+    assert _rate(d, "LOCAL_POSITION_NED", "offboard", 0.0, 2.0) == pytest.approx(10, rel=0.1)
+    assert _rate(d, "LOCAL_POSITION_NED", "gcs", 0.0, 2.0) == pytest.approx(50, rel=0.05)
     assert _rate(d, "ATTITUDE", "offboard", 0.0, 2.0) == pytest.approx(100, rel=0.05)
     assert d.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, -1) == [ACCEPTED]
     d.run_until(3.0)
@@ -154,13 +154,14 @@ def test_takeoff_climbs_to_mis_takeoff_alt_then_holds_and_land_disarms():
     assert s.plant.landed and not s.armed and s.mode is FlightMode.AUTO_LOITER
 
 
-def test_armed_on_the_ground_disarms_after_com_disarm_prflt():
+def test_armed_on_the_ground_disarms_after_spool_up_and_com_disarm_prflt():
+    # PX4 SITL: 11.1 s after arming with COM_SPOOLUP_TIME 1 s and COM_DISARM_PRFLT 10 s
     d = SessionDriver(make_session("COM_DISARM_PRFLT=3"))
     d.run_until(1.0)
     d.arm()
-    d.run_until(3.9)
+    d.run_until(4.9)
     assert d.session.armed
-    d.run_until(4.1)
+    d.run_until(5.1)
     assert not d.session.armed
 
 

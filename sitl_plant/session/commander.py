@@ -10,7 +10,8 @@
 * Arming is refused without a setpoint stream in OFFBOARD, with a failed sensor, or in the air;
   ARM_DISARM with param2 = 21196 forces it. Disarming in the air is refused unless forced.
 * Landed for COM_DISARM_LAND after a flight (at low thrust) disarms, and armed on the ground
-  without taking off for COM_DISARM_PRFLT disarms (<= 0: never).
+  without taking off for COM_SPOOLUP_TIME + COM_DISARM_PRFLT disarms (<= 0: never; PX4 SITL
+  measured: 11.1 s after arming), staying in its mode (AUTO.TAKEOFF stays AUTO.TAKEOFF).
 """
 
 from __future__ import annotations
@@ -171,7 +172,8 @@ class Commander:
                 and self._low_thrust()):
             self._disarm(now, "Disarmed by landing")
         elif (not self._taken_off_since_arming and disarm_preflight > 0
-              and now - max(self._armed_at_s, self._landed_since_s) >= disarm_preflight):
+              and now - max(self._armed_at_s + float(self._params.get("COM_SPOOLUP_TIME")),
+                            self._landed_since_s) >= disarm_preflight):
             self._disarm(now, "Disarmed by auto preflight disarming")
         elif self._taken_off_since_arming and self.mode.holds_position and not self._hold_on_ground:
             self._apply_mode(now)  # a hold that reached the ground idles there
@@ -354,6 +356,6 @@ class Commander:
         if not keep_failsafe:
             self.failsafe = False
         self._plant.command_motors_off()
-        if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_RTL):
+        if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL):
             self.mode = FlightMode.AUTO_LOITER  # PX4 falls back to hold after a landing
         self._statustext(mavlink.MAV_SEVERITY_INFO, reason)

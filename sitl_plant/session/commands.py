@@ -114,8 +114,10 @@ class CommandHandler:
         elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             result, text = self._set_message_interval(p, link, now), None
         elif command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-            msg_id = _round(p[0]) & 0xFFFF if math.isfinite(p[0]) else 0
-            self._send_message_interval(msg_id, link)
+            if math.isfinite(p[0]):
+                self._send_message_interval(_round(p[0]) & 0xFFFF, link)
+            else:  # as PX4 SITL answers a NaN id (measured): id 0, interval 0
+                self._links.send(link, mavlink.MAVLink_message_interval_message(0, 0))
             result, text = ACK_ACCEPTED, None
         else:
             result, text = ACK_UNSUPPORTED, None

@@ -74,6 +74,8 @@ class SessionCounters:
 
     datagrams_received: int = 0
     malformed: int = 0
+    unknown_messages: int = 0
+    """Valid frames of message ids the plant's dialect does not know (never handled)."""
     messages_received: int = 0
     wrong_target: int = 0
     setpoints_accepted: int = 0

@@ -123,6 +123,7 @@ class PlantSession:
         self.counters.datagrams_received += 1
         decoded = state.codec.decode(data)
         self.counters.malformed += decoded.malformed
+        self.counters.unknown_messages += decoded.unknown
         messages = decoded.messages
         if messages and self.signing.required(int(self.params.get("MAV_SIGN_CFG"))):
             self._observe_clock(now)

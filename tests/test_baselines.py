@@ -46,3 +46,61 @@ def test_pid_reset_and_lqr_law():
     lqr = LqrController(dataclasses.replace(t, latency_s=0.0))
     x = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0])
     np.testing.assert_allclose(lqr.step(x, np.zeros(6), -lqr.k @ x).u, -lqr.k @ x)
+
+
+# --- the preview the MPC gets, given to the baselines ------------------------------------------
+
+def _preview_design(t: Tuning):
+    from companion.control.baselines import PreviewFeedForward
+    from companion.control.invariant import lqr
+    from companion.control.model import linear_model
+    model = linear_model(t.mass_kg, t.control_dt_s, t.discretisation)
+    design = lqr(model.a, model.b, t.q, t.r)
+    return model, design, PreviewFeedForward(model.a, model.b, t.q, t.r, design.p, design.a_cl)
+
+
+def test_preview_feed_forward_of_a_standing_reference_is_k_r():
+    t = Tuning()
+    _, design, ff = _preview_design(t)
+    r = np.array([0.3, -0.2, -1.0, 0.0, 0.0, 0.0])  # a hover point: an equilibrium with u = 0
+    assert np.allclose(ff(np.tile(r, (40, 1))), design.k @ r, atol=1e-9)
+
+
+def test_preview_lqr_is_the_first_move_of_the_long_horizon_tracking_problem():
+    """Against a second construction: the LQ tracking problem over 400 steps with terminal cost
+    P, solved as one least-squares problem in the inputs (no Riccati recursion)."""
+    t = Tuning()
+    model, design, ff = _preview_design(t)
+    a, b, q, r_cost, p = model.a, model.b, t.q, t.r, design.p
+    horizon, n, m = 400, 6, 3
+    x0 = np.array([0.1, 0.0, -0.05, 0.0, 0.2, 0.0])
+    ref = np.zeros((horizon + 1, n))
+    ref[15:, 0] = 1.0   # a north step 15 steps ahead
+    ref[30:, 2] = -0.5  # and a climb later
+    # x_k = A^k x0 + sum_j A^(k-1-j) B u_j: stack the prediction as X = Phi x0 + Gamma U
+    phi = np.vstack([np.linalg.matrix_power(a, k) for k in range(1, horizon + 1)])
+    gamma = np.zeros((horizon * n, horizon * m))
+    for k in range(1, horizon + 1):
+        for j in range(k):
+            gamma[(k - 1) * n:k * n, j * m:(j + 1) * m] = np.linalg.matrix_power(a, k - 1 - j) @ b
+    weights = [q] * (horizon - 1) + [p]
+    sqrt_w = np.zeros((horizon * n, horizon * n))
+    for k, w in enumerate(weights):
+        sqrt_w[k * n:(k + 1) * n, k * n:(k + 1) * n] = np.linalg.cholesky(w).T
+    sqrt_r = np.kron(np.eye(horizon), np.linalg.cholesky(r_cost).T)
+    lhs = np.vstack([sqrt_w @ gamma, sqrt_r])
+    rhs = np.concatenate([sqrt_w @ (ref[1:].ravel() - phi @ x0), np.zeros(horizon * m)])
+    u_opt = np.linalg.lstsq(lhs, rhs, rcond=None)[0][:m]
+    u_preview = -design.k @ x0 + ff(ref[1:])
+    assert np.allclose(u_preview, u_opt, atol=1e-6)
+
+
+def test_the_baselines_with_preview_start_before_the_step():
+    t = Tuning()
+    rows = np.zeros((t.horizon_steps + 1, 6))
+    rows[4:, 0] = 0.3  # a 0.3 m north step 0.4 s ahead (rows ts_s apart)
+    for name, controller in (("lqr", LqrController), ("pid", PidController)):
+        blind = controller(t).step(np.zeros(6), rows, np.zeros(3)).u
+        seeing = controller(t, preview=True).step(np.zeros(6), rows, np.zeros(3)).u
+        assert np.allclose(blind, 0.0), name
+        assert seeing[1] < -1e-3, name  # pitch nose down: moving north already

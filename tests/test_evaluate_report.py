@@ -11,7 +11,8 @@ from test_logs_synthetic import write_flight_log, write_ground_truth
 
 # Steady-state offsets (north, east, down) each controller is given in the synthetic flights.
 OFFSETS = {"mpc": (0.02, 0.02, 0.0), "mpc-offset-free": (0.002, 0.0, 0.0),
-           "lqr": (0.03, 0.0, 0.0), "pid": (0.0, 0.004, 0.0)}
+           "lqr": (0.03, 0.0, 0.0), "lqr-preview": (0.03, 0.0, 0.0), "pid": (0.0, 0.004, 0.0),
+           "pid-preview": (0.0, 0.004, 0.0)}
 
 
 def _result(tmp_path, case, ctl, seed, purpose="main", speed=3.0, extra=0.0):
@@ -79,7 +80,7 @@ def test_outputs_are_written(run, tmp_path):
     assert data["aggregates"]["paper-constant"]["lqr"]["ss_error_3d_m"]["median"] == \
         pytest.approx(0.03, abs=1e-4)
     assert all("/" not in f["truth_log"] for f in data["flights"])  # no machine paths
-    assert len(data["flights"]) == 6
+    assert len(data["flights"]) == len(evaluate.CONTROLLERS) + 2  # and the two checks
 
 
 def test_a_stalled_control_loop_marks_the_flight_degraded(tmp_path):

@@ -1,4 +1,11 @@
-"""Baselines with the MPC's interface: saturated LQR and a PX4-style cascaded PID."""
+"""Baselines with the MPC's interface: saturated LQR and a PX4-style cascaded PID.
+
+Each can take the reference preview the MPC gets (``preview=True``; the ``lqr-preview`` and
+``pid-preview`` controllers), so a comparison can be like-for-like: the LQR then becomes the
+optimal preview controller of the same cost (feed-forward from the reference ahead, exact for
+the infinite-horizon tracking problem), and the PID tracks the reference ``pid_preview_s``
+ahead (PX4's position controller has no preview of its own; this is the simplest lead a
+cascade can use)."""
 
 from __future__ import annotations
 
@@ -19,26 +26,70 @@ def saturated_lqr(k: np.ndarray, x: np.ndarray, x_s: np.ndarray, u_s: np.ndarray
 
 
 class LqrController:
-    """Infinite-horizon LQR (same Q, R as the MPC, designed at ``control_dt_s``), saturated."""
+    """Infinite-horizon LQR (same Q, R as the MPC, designed at ``control_dt_s``), saturated;
+    with ``preview`` the optimal preview controller of the same cost."""
 
-    def __init__(self, tuning: Tuning) -> None:
+    def __init__(self, tuning: Tuning, *, preview: bool = False) -> None:
         self.tuning = tuning
+        self.preview = preview
         self._latency = latency_predictor(tuning.mass_kg, tuning.latency_s)
         model = linear_model(tuning.mass_kg, tuning.control_dt_s, tuning.discretisation)
         try:
-            self.k = lqr(model.a, model.b, tuning.q, tuning.r).k
+            design = lqr(model.a, model.b, tuning.q, tuning.r)
         except ValueError as exc:
             raise TuningError(f"{field_path('state_cost_q')}: {exc}") from None
+        self.k = design.k
+        self._ff = PreviewFeedForward(model.a, model.b, tuning.q, tuning.r, design.p, design.a_cl)
 
     def reset(self) -> None:
         """Stateless."""
 
     def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
-        """``u = sat(-K (x_pred - r_0))``, ``x_pred`` = ``x`` carried over ``tuning.latency_s``."""
+        """``u = sat(-K (x_pred - r_0))``, or with preview ``sat(-K x_pred + F(r_1, r_2, ...))``;
+        ``x_pred`` = ``x`` carried over ``tuning.latency_s``."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
         x = predict_over_latency(self._latency, x, u_prev)
-        u = saturated_lqr(self.k, x, reference[0], np.zeros(3), u_prev, self.tuning)
-        return ControlOutput(u=u, status="lqr", fallback=False)
+        if not self.preview:
+            u = saturated_lqr(self.k, x, reference[0], np.zeros(3), u_prev, self.tuning)
+            return ControlOutput(u=u, status="lqr", fallback=False)
+        t = self.tuning
+        ahead = resample_reference(reference, t.ts_s, t.control_dt_s)
+        u = clip_input(-self.k @ x + self._ff(ahead[1:]), u_prev, t)
+        return ControlOutput(u=u, status="lqr-preview", fallback=False)
+
+
+class PreviewFeedForward:
+    """The feed-forward of discrete LQ tracking with a known reference ahead.
+
+    For the cost ``sum (x_k - r_k)' Q (x_k - r_k) + u_k' R u_k`` the optimal input is
+    ``u_k = -K x_k + (R + B'PB)^-1 B' g_{k+1}`` with ``g_{k+1} = sum_j (A_cl')^j Q r_{k+1+j}``;
+    the reference is taken to stay at its last row after the preview (the tail sums in closed
+    form). For a reference that stands still at an equilibrium this is ``-K (x - r)``.
+    """
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
+                 p: np.ndarray, a_cl: np.ndarray) -> None:
+        self._gain = np.linalg.solve(r + b.T @ p @ b, b.T)
+        self._q = q
+        self._a_cl_t = a_cl.T
+        self._tail = np.linalg.inv(np.eye(a.shape[0]) - a_cl.T)
+
+    def __call__(self, ahead: np.ndarray) -> np.ndarray:
+        """Feed-forward input (3,) from the reference rows r_{k+1}, r_{k+2}, ... (M, 6)."""
+        g = self._tail @ self._q @ ahead[-1]
+        for row in ahead[:-1][::-1]:  # g_j = A_cl' g_{j+1} + Q r_j, from the far end back
+            g = self._a_cl_t @ g + self._q @ row
+        return self._gain @ g
+
+
+def resample_reference(reference: np.ndarray, ts_s: float, dt_s: float) -> np.ndarray:
+    """Reference rows at ``t + j dt_s`` (j = 0 .. as far as the rows reach) from rows at
+    ``t + k ts_s``, linearly interpolated; at least two rows (the last one repeated)."""
+    times = np.arange(reference.shape[0]) * ts_s
+    count = max(2, int(round(times[-1] / dt_s)) + 1)
+    at = np.minimum(np.arange(count) * dt_s, times[-1])
+    return np.column_stack([np.interp(at, times, reference[:, i])
+                            for i in range(reference.shape[1])])
 
 
 class PidController:
@@ -53,8 +104,9 @@ class PidController:
     clipped to the same input and rate bounds as every controller here.
     """
 
-    def __init__(self, tuning: Tuning) -> None:
+    def __init__(self, tuning: Tuning, *, preview: bool = False) -> None:
         self.tuning = tuning
+        self.preview = preview
         t = tuning
         self._pos_p = np.array([t.pid_xy_pos_p_per_s] * 2 + [t.pid_z_pos_p_per_s])
         self._vel_p = np.array([t.pid_xy_vel_p_per_s] * 2 + [t.pid_z_vel_p_per_s])
@@ -71,6 +123,8 @@ class PidController:
         """One PX4-style position-control update over ``control_dt_s``."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
         t, dt = self.tuning, self.tuning.control_dt_s
+        if self.preview:
+            reference = reference_ahead(reference, t.ts_s, t.pid_preview_s)
         pos, vel = x[:3], x[3:]
         vel_dot = np.zeros(3) if self._vel_last is None else (vel - self._vel_last) / dt
         self._vel_last = vel.copy()
@@ -93,7 +147,16 @@ class PidController:
         vel_err[:2] -= (2.0 / self._vel_p[0]) * (acc_xy - limited_xy)
         self._vel_int += vel_err * self._vel_i * dt
         self._vel_int[2] = min(abs(self._vel_int[2]), GRAVITY_MPS2) * math.copysign(1.0, self._vel_int[2])
-        return ControlOutput(u=u, status="pid", fallback=False)
+        return ControlOutput(u=u, status="pid-preview" if self.preview else "pid",
+                             fallback=False)
+
+
+def reference_ahead(reference: np.ndarray, ts_s: float, ahead_s: float) -> np.ndarray:
+    """The reference row ``ahead_s`` after row 0 (rows ``ts_s`` apart, interpolated; the last
+    row beyond the preview), as a (1, 6) reference."""
+    times = np.arange(reference.shape[0]) * ts_s
+    at = min(ahead_s, times[-1])
+    return np.array([[np.interp(at, times, reference[:, i]) for i in range(reference.shape[1])]])
 
 
 def _constrain_xy(v_pos: np.ndarray, v_ff: np.ndarray, v_max: float) -> np.ndarray:

@@ -7,11 +7,12 @@ from companion.control.interface import Controller
 from companion.control.mpc import MpcController
 from companion.control.tuning import Tuning
 
-CONTROLLER_NAMES = ("mpc", "mpc-offset-free", "lqr", "pid")
+CONTROLLER_NAMES = ("mpc", "mpc-offset-free", "lqr", "pid", "lqr-preview", "pid-preview")
 
 
 def make_controller(name: str, tuning: Tuning) -> Controller:
-    """``"mpc"`` | ``"mpc-offset-free"`` | ``"lqr"`` | ``"pid"`` built from ``tuning``.
+    """``"mpc"`` | ``"mpc-offset-free"`` | ``"lqr"`` | ``"pid"`` | ``"lqr-preview"`` |
+    ``"pid-preview"`` (the baselines with the MPC's reference preview) built from ``tuning``.
 
     Raises ValueError for an unknown name and TuningError for a tuning the controller cannot use
     (e.g. a terminal set that cannot be reached within the horizon).
@@ -20,8 +21,8 @@ def make_controller(name: str, tuning: Tuning) -> Controller:
         return MpcController(tuning, offset_free=False)
     if name == "mpc-offset-free":
         return MpcController(tuning, offset_free=True)
-    if name == "lqr":
-        return LqrController(tuning)
-    if name == "pid":
-        return PidController(tuning)
+    if name in ("lqr", "lqr-preview"):
+        return LqrController(tuning, preview=name.endswith("-preview"))
+    if name in ("pid", "pid-preview"):
+        return PidController(tuning, preview=name.endswith("-preview"))
     raise ValueError(f"unknown controller {name!r} (expected one of {', '.join(CONTROLLER_NAMES)})")

@@ -159,6 +159,9 @@ class Tuning:
     """MPC_Z_VEL_MAX_UP (m/s)."""
     pid_z_vel_max_down_mps: float = 1.5
     """MPC_Z_VEL_MAX_DN (m/s)."""
+    pid_preview_s: float = 0.5
+    """How far ahead ``pid-preview`` takes its setpoint in the reference preview, s (about the
+    lead the MPC shows on the paper's step; at most the preview's length)."""
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -270,7 +273,7 @@ def _validate(t: Tuning) -> None:
                 "pid_z_vel_max_down_mps")
     non_negative = ("latency_s", "attitude_time_constant_s", "pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
                     "pid_xy_vel_d", "pid_z_pos_p_per_s", "pid_z_vel_p_per_s",
-                    "pid_z_vel_i_per_s2", "pid_z_vel_d")
+                    "pid_z_vel_i_per_s2", "pid_z_vel_d", "pid_preview_s")
     for name in positive + non_negative:
         value = getattr(t, name)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):

@@ -13,12 +13,19 @@ from companion.control.model import continuous_matrices, linear_model
 from companion.control.tuning import load_tuning
 from companion.flight.mission import Mission, Waypoint, load_mission
 
-CONTROLLERS = ("mpc", "mpc-offset-free", "lqr", "pid")
-"""Controllers compared, in report order (pid = PX4-style cascaded position controller)."""
+CONTROLLERS = ("mpc", "mpc-offset-free", "lqr", "lqr-preview", "pid", "pid-preview")
+"""Controllers compared, in report order (pid = PX4-style cascaded position controller; the
+``-preview`` ones see the reference ahead as the MPC does)."""
 
-PREVIEW = {"mpc": True, "mpc-offset-free": True, "lqr": False, "pid": False}
-"""Whether a controller sees the reference ahead (the MPC's N rows) or only the current one:
-the comparison is not like-for-like in this, and the report says so."""
+PREVIEW = {"mpc": True, "mpc-offset-free": True, "lqr": False, "lqr-preview": True,
+           "pid": False, "pid-preview": True}
+"""Whether a controller sees the reference ahead (the MPC's N rows) or only the current one."""
+
+
+def flies(case: "Case", controller: str) -> bool:
+    """Whether an evaluation flies ``controller`` on ``case``: a preview variant only where the
+    reference moves (on a hover it is the same flight as without)."""
+    return not controller.endswith("-preview") or case.kind != "hover"
 
 
 @dataclass(frozen=True)

@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.evaluation.cases import (CASES, CONTROLLERS, HOVER_S, Case, FlightResult, FlightSpec,
-                                       case_mission)
+from companion.evaluation.cases import (CASES, CONTROLLERS, HOVER_S, Case, FlightResult,
+                                       FlightSpec, case_mission, flies)
 
 __all__ = [
     "Case",
@@ -450,7 +450,7 @@ def plan_flights(cases: Sequence[str], controllers: Sequence[str], seeds: Sequen
     speed factor).
     """
     specs = [FlightSpec(c, ctl, s, speed_factor) for c in cases for ctl in controllers
-             for s in seeds]
+             for s in seeds if flies(CASES[c], ctl)]
     firsts: dict[str, str] = {}
     for c in cases:
         firsts.setdefault(CASES[c].kind, c)

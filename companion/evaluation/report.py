@@ -377,9 +377,11 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
     lines += ["## Controllers in identical conditions", "",
               "Same plant seed, same mission, same wind for every controller of a case. "
               "Ratios are to pid (PX4-style cascaded position control) on the same case. "
-              "Not like-for-like in one respect, shown in the *preview* column: the MPC sees "
-              "the reference N steps ahead and starts a step before it comes (its *lead*); "
-              "lqr and pid see only the current reference.", ""]
+              "The *preview* column says who sees the reference ahead: the MPC its N rows, "
+              "lqr-preview the same rows (the optimal preview controller of the LQR's cost), "
+              "pid-preview its setpoint `pid_preview_s` ahead; lqr and pid only the current "
+              "reference. A controller with preview starts a step before it comes (its "
+              "*lead*).", ""]
     for case in run.cases:
         if case not in agg:
             continue

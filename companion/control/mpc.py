@@ -75,7 +75,7 @@ class MpcController:
     def __init__(self, tuning: Tuning, *, offset_free: bool = False) -> None:
         self.tuning = tuning
         self.offset_free = offset_free
-        self.horizon = n = tuning.horizon_steps
+        self.horizon = tuning.horizon_steps
         self.position_model = linear_model(tuning.mass_kg, tuning.ts_s, tuning.discretisation)
         tau = tuning.attitude_time_constant_s
         self.with_attitude = tau > 0.0

@@ -204,3 +204,21 @@ def test_takeoff_below_home_is_taken_as_px4_takes_it():
     d.run_until(d.now + 10.0)
     assert not d.session.armed  # auto preflight disarm (spool-up 1 s + COM_DISARM_PRFLT 10 s)
     assert d.session.counters.handler_errors == 0
+
+
+def test_a_failing_handler_is_counted_per_kind_and_reported_once():
+    d = SessionDriver(make_session())
+    session = d.session
+
+    def broken(message, link, now):
+        raise RuntimeError("planted")
+    session._handlers[mavlink.MAVLINK_MSG_ID_TIMESYNC] = (False, broken)  # a handler with a bug
+    for _ in range(3):
+        d.deliver(mavlink.MAVLink_timesync_message(0, 1))
+    assert session.counters.handler_errors == 3
+    assert session.handler_errors == {"TIMESYNC: RuntimeError": (3, "TIMESYNC: RuntimeError: planted")}
+    assert session.pop_new_handler_errors() == ["TIMESYNC: RuntimeError: planted"]
+    d.deliver(mavlink.MAVLink_timesync_message(0, 1))
+    assert session.pop_new_handler_errors() == []  # the same kind is not reported again
+    d.run_until(d.now + 0.5)
+    assert d.messages("ATTITUDE")  # the vehicle goes on

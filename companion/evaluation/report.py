@@ -253,13 +253,37 @@ def _yes(flag: bool) -> str:
 
 
 def _claim_section(title: str, claim: dict, missing: str, head: Sequence[str],
-                   rows: Sequence[Sequence[str]], explanation: Callable[[], str]) -> list[str]:
-    """A claim's section: heading, goal and verdict, its table and what it means (or why it
-    was not evaluated)."""
+                   rows: Sequence[Sequence[str]], explanation: Callable[[], str],
+                   how: str) -> list[str]:
+    """A claim's section: heading, goal and verdict, how it was measured, its table and what
+    it means (or why it was not evaluated)."""
     if not claim["rows"]:
         return [f"## {title}", "", missing, ""]
-    return ([f"## {title}", "", f"Goal: {claim['goal']}. Result: {_yes(claim['met'])}.", ""]
-            + _table(head, rows) + [explanation(), ""])
+    return ([f"## {title}", "", f"Goal: {claim['goal']}. Result: {_yes(claim['met'])}.", "",
+             f"Measured: {how}", ""] + _table(head, rows) + [explanation(), ""])
+
+
+HOW_MEASURED = {
+    "rise": "plant ground truth per axis; 10 % → 90 % from the true crossings, the window "
+            "reaching back into the hold before the step (`metrics.rise_crossings_s`)",
+    "lead": "step time − the true 10 % crossing (> 0: moved before the step)",
+    "overshoot": "largest excursion past the target, from the step (or its 10 % crossing) to "
+                 "the onset of a gust",
+    "gust": "onset = the truth's wind force leaving zero; peak 3-D error after it; recovery = "
+            "until the 3-D error stays within 5 cm",
+    "settling": "from the step until the error stays in the band to the end of the hold",
+    "rejected": "mean 3-D error over the last 1 s of the hold < 10 cm, and no failsafe in "
+                "the truth log",
+    "offset": "mean 3-D error over the last 1 s of the hold (truth)",
+    "inputs": "the controller's own roll/pitch (flight log): peak over the mission, mean over "
+              "its last 1 s",
+    "dc": "the controller's Δc (flight log), mean over the mission's last 1 s",
+    "tilt": "true tilt arccos(cos φ cos θ) (truth): peak over the mission, mean over its last 1 s",
+    "hold": "RMS of the 3-D error over the rows ≥ 3 s after their waypoint became the target",
+    "attitude": "true attitude against the setpoint the plant tracks (truth): lag by "
+                "cross-correlation, RMS error",
+}
+"""One line per claim of the paper table: how it was measured (the report's last column)."""
 
 
 def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
@@ -335,43 +359,48 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
                       f"Reproduce: {_case_command(run, case, ['mpc'])}", ""]
             s = lambda k, **kw: _cell(_get(agg, case, "mpc", k), **kw)  # noqa: E731
             gust = case == "paper-gust"
+            h = HOW_MEASURED
             rows = [
-                ("10–90 % rise time n / e / d [s] (from the true 10 % crossing)", "< 1 s",
-                 " / ".join(s(f"rise_time_s.{a}") for a in "ned"), _yes(v["rise_met"])),
-                ("lead n / e / d [s]: 10 % reached before the step (preview)", "not reported",
-                 " / ".join(s(f"lead_s.{a}") for a in "ned"), ""),
-                ("overshoot n / e / d [cm] (before any gust)", "0 or within 10 cm",
+                ("10–90 % rise time n / e / d [s]", "< 1 s",
+                 " / ".join(s(f"rise_time_s.{a}") for a in "ned"), _yes(v["rise_met"]),
+                 h["rise"]),
+                ("lead n / e / d [s]", "not reported",
+                 " / ".join(s(f"lead_s.{a}") for a in "ned"), "", h["lead"]),
+                ("overshoot n / e / d [cm]", "0 or within 10 cm",
                  " / ".join(s(f"overshoot_m.{a}", scale=100, digits=1) for a in "ned"),
-                 _yes(v["overshoot_met"])),
+                 _yes(v["overshoot_met"]), h["overshoot"]),
                 ("settling time 2 % n / e / d [s]", "not reported",
-                 " / ".join(s(f"settling_2pct_s.{a}") for a in "ned"), ""),
+                 " / ".join(s(f"settling_2pct_s.{a}") for a in "ned"), "", h["settling"]),
                 ("settling time ±5 cm n / e / d [s]", "not reported",
-                 " / ".join(s(f"settling_5cm_s.{a}") for a in "ned"), ""),
-                ("disturbance rejected (ss error < 10 cm, no failsafe)", "all rejected",
-                 f"ss error {s('ss_error_3d_m', scale=100, digits=1)} cm", _yes(v["rejected"])),
-                *([("gust: peak 3-D error from its onset [cm] / recovery to 5 cm [s]",
-                    "not reported", f"{s('disturbance_peak_m', scale=100, digits=1)} / "
-                    f"{s('disturbance_recovery_s')}", "")] if gust else []),
+                 " / ".join(s(f"settling_5cm_s.{a}") for a in "ned"), "", h["settling"]),
+                ("disturbance rejected", "all rejected",
+                 f"ss error {s('ss_error_3d_m', scale=100, digits=1)} cm", _yes(v["rejected"]),
+                 h["rejected"]),
+                *([("gust: peak 3-D error [cm] / recovery to 5 cm [s]", "not reported",
+                    f"{s('disturbance_peak_m', scale=100, digits=1)} / "
+                    f"{s('disturbance_recovery_s')}", "", h["gust"])] if gust else []),
                 ("offset at the end (ss error 3-D) [cm]",
                  "none after the gust" if gust else "some remains (future work: LQI)",
-                 s("ss_error_3d_m", scale=100, digits=1), ""),
-                ("peak roll / pitch input [deg]", "≈ 30°", s("input_peak_deg", digits=1), ""),
+                 s("ss_error_3d_m", scale=100, digits=1), "", h["offset"]),
+                ("peak roll / pitch input [deg]", "≈ 30°", s("input_peak_deg", digits=1), "",
+                 h["inputs"]),
                 ("roll / pitch input at the end [deg]",
                  "back to zero" if gust else ("≈ 5°, non-zero" if case == "paper-constant"
                                               else "non-zero"),
-                 s("input_final_deg", digits=1), ""),
+                 s("input_final_deg", digits=1), "", h["inputs"]),
                 ("Δc at the end [N]", "≈ −0.5 (does not follow from Eq. 1)",
-                 s("dc_final_n", digits=2), ""),
+                 s("dc_final_n", digits=2), "", h["dc"]),
                 ("true tilt: peak / held at the end [deg]", "not reported",
-                 f"{s('max_tilt_deg', digits=1)} / {s('final_tilt_deg', digits=1)}", ""),
+                 f"{s('max_tilt_deg', digits=1)} / {s('final_tilt_deg', digits=1)}", "",
+                 h["tilt"]),
                 ("hold RMS 3-D [cm]", "not reported", s("hold_rms_3d_m", scale=100, digits=1),
-                 ""),
+                 "", h["hold"]),
                 ("attitude loop: lag [ms] / error RMS [deg]", "ideal (assumed)",
                  f"{s('attitude_lag_ms', digits=0)} / {s('attitude_error_rms_deg', digits=1)}",
-                 ""),
+                 "", h["attitude"]),
             ]
-            lines += _table(("figure", "paper", f"measured ({_seeds_text(run)})", "verdict"),
-                            rows)
+            lines += _table(("figure", "paper", f"measured ({_seeds_text(run)})", "verdict",
+                             "how measured"), rows)
 
     # Controller comparison.
     lines += ["## Controllers in identical conditions", "",
@@ -426,7 +455,9 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
          "offset expected without integral action [cm]", "claim"),
         [(row["case"], *(_cm(row["ss_error_3d_m"].get(c, math.nan), 2) for c in run.controllers),
           _cm(row["expected_plain_offset_m"], 2), _yes(row["met"])) for row in oc["rows"]],
-        lambda: _offset_explanation(run, agg, oc))
+        lambda: _offset_explanation(run, agg, oc),
+        "steady-state error = mean 3-D error over the last 1 s of the hold, plant ground truth; "
+        "the expected offset from the MPC's own LQR gain and the plant's constant force")
     dr = dryden_ratios(agg)
     lines += _claim_section(
         "Dryden turbulence: RMS relative to pid", dr, "Not evaluated (needs a Dryden case with pid).",
@@ -435,7 +466,9 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
           *(_num(row["ratio_to_pid"].get(c, math.nan)) + f" ({_cm(row['rms_m'].get(c, math.nan))} cm)"
             for c in run.controllers),
           _yes(row["offset_free_met"])) for row in dr["rows"]],
-        lambda: _dryden_explanation(run, agg, dr))
+        lambda: _dryden_explanation(run, agg, dr),
+        "hold RMS (hovers) or mission RMS (square) of the 3-D error on the plant's ground "
+        "truth, each controller over pid's on the same seed and wind")
 
     # Timing.
     lines += ["## Timing", "",

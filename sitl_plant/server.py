@@ -471,8 +471,9 @@ def exit_summary(server: PlantServer, sim_s: float, wall_s: float) -> str:
     foreign = sum(link.foreign_datagrams for link in session.links)
     parts = [
         f"sitl-plant stopped: sim {sim_s:.2f} s in wall {wall_s:.2f} s",
-        f"received {c.datagrams_received} datagrams ({c.malformed} malformed, {c.wrong_target} "
-        f"for other targets, {foreign} from senders other than the link's client)",
+        f"received {c.datagrams_received} datagrams ({c.malformed} malformed, "
+        f"{c.unknown_messages} frames of unknown messages, {c.wrong_target} for other targets, "
+        f"{foreign} from senders other than the link's client)",
         f"sent {c.datagrams_sent}",
         f"setpoints {c.setpoints_accepted} accepted, {c.setpoints_rejected} rejected",
         f"failsafes {c.failsafes}", f"late timers {c.late_timers}",

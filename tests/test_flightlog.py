@@ -35,5 +35,20 @@ def test_rows_are_flushed_and_read_back(tmp_path):
     assert table["status"].tolist() == ["optimal", "fallback: time; limit"]
     assert table["missed_deadline"].tolist() == [1.0, 1.0]
     assert math.isnan(table["dist_n_mps2"][0])
-    text = path.read_text()
-    assert "# controller: mpc" in text and "units" not in text.split("\n")[0]
+    # a plain CSV (PlotJuggler, pandas: no options): the header first, no comment lines
+    lines = path.read_text().splitlines()
+    assert lines[0] == ",".join(FLIGHT_LOG_COLUMNS)
+    assert not any(line.startswith("#") for line in lines)
+    assert "controller: mpc" in table.comments
+    assert "event: t=0.05s watchdog, with a comma" in table.comments
+    assert table.meta()["controller"] == "mpc"
+
+
+def test_times_keep_their_decimals_after_hours_of_uptime(tmp_path):
+    path = tmp_path / "f.csv"
+    log = FlightLog(path, {})
+    row = _row(0.0)
+    row.vehicle_time_s = 10800.05  # three hours after boot
+    log.write(row)
+    log.close()
+    assert read_flight_log(path)["vehicle_time_s"][0] == 10800.05

@@ -1,7 +1,9 @@
 """Readers for the two CSV logs a flight leaves: the plant's ground truth and the companion's log.
 
-Both files share one shape: lines starting with ``#`` are comments (units, scenario, seed,
-controller...), then one header row, then one row per sample. Columns are read by name into
+Both files share one shape: one header row, then one row per sample; metadata (units,
+scenario, seed, controller...) and events are comments — ``#`` lines before the header in the
+plant's log, a ``<name>.meta.txt`` sidecar beside the companion's (``flightlog.meta_path``),
+read into :attr:`LogTable.comments` either way. Columns are read by name into
 numpy arrays — text columns (``mode``, ``phase``, ``status``) as ``str`` arrays, the others as
 ``float`` (booleans written as 0/1 or true/false become 1.0/0.0; an empty field is NaN).
 
@@ -24,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.flight.flightlog import REQUIRED_COLUMNS
+from companion.flight.flightlog import REQUIRED_COLUMNS, meta_path
 
 __all__ = [
     "GROUND_TRUTH_COLUMNS",
@@ -126,8 +128,21 @@ def _convert_column(path: Path, name: str, values: list[str], line_numbers: list
         raise
 
 
+def _sidecar_lines(path: Path) -> list[str]:
+    """The non-empty lines of a log's ``.meta.txt`` sidecar ([] if there is none)."""
+    side = meta_path(path)
+    try:
+        text = side.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return []
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LogFormatError(f"{side}: unreadable sidecar ({exc})") from None
+    return [line.strip() for line in text.splitlines() if line.strip()]
+
+
 def read_log(path: str | Path, *, required: Sequence[str] = (), kind: str = "log") -> LogTable:
-    """Read a ``#``-commented CSV log; every name in ``required`` must be a column.
+    """Read a CSV log (``#`` comments and a ``.meta.txt`` sidecar, if any, become its comments);
+    every name in ``required`` must be a column.
 
     ``kind`` names the format in error messages ("ground-truth log", "flight log").
     Extra columns not in ``required`` are read as numbers when they all parse, else as text.
@@ -157,6 +172,7 @@ def read_log(path: str | Path, *, required: Sequence[str] = (), kind: str = "log
             comments.append(stripped.lstrip("#").strip())
             continue
         reader_input.append((number, line))
+    comments += _sidecar_lines(p)
 
     if not reader_input:
         raise LogFormatError(f"{p}: empty {kind}: no header row")

@@ -2,9 +2,13 @@
 
 Format: docs/companion.md#the-flight-log.
 
-Layout: `#` comment lines (units and frames, controller, config, vehicle, connect URL), one
-header row, then rows. Text fields never contain commas (they are replaced by `;`). Booleans are
-written 0/1. `companion.evaluation.logs.read_flight_log` reads it back.
+Layout: one header row, then rows — a plain CSV that PlotJuggler, pandas and spreadsheets read
+without options. Times are written with fixed precision (µs, so hours of vehicle uptime keep
+their decimals), other numbers with 6 significant digits. Text fields never contain commas
+(they are replaced by `;`). Booleans are written 0/1. What is not a row goes to the sidecar
+``<name>.meta.txt`` beside it (:func:`meta_path`): units and frames, controller, config, vehicle,
+connect URL, then the events (safety actions, mode changes) as ``event: ...`` lines in time
+order, flushed as they happen. `companion.evaluation.logs.read_flight_log` reads both back.
 """
 
 from __future__ import annotations
@@ -34,14 +38,20 @@ the previous control step (ms, in clock time) and whether the setpoint was actua
 streaming was stopped by a safety action)."""
 
 UNITS_COMMENT = (
-    "# t_s: the step's tick, companion clock time since the log opened, s (vehicle time with the vehicle clock);"
+    "t_s: the step's tick, companion clock time since the log opened, s (vehicle time with the vehicle clock);"
     " vehicle_time_s: vehicle boot time of the state used, s\n"
-    "# positions NED m relative to the vehicle's local origin, velocities NED m/s;"
+    "positions NED m relative to the vehicle's local origin, velocities NED m/s;"
     " u = (roll_rad, pitch_rad, dc_n = thrust - weight N);"
     " sp_* = attitude setpoint sent (deg, thrust_norm 0..1);"
     " dist_* = observer acceleration disturbance NED m/s^2;"
     " solve_ms and state_age_ms in wall ms; missed_deadline 0/1\n"
 )
+
+
+def meta_path(path: str | Path) -> Path:
+    """The sidecar of a log: ``flight.csv`` -> ``flight.meta.txt`` (metadata and events)."""
+    p = Path(path)
+    return p.with_name(p.stem + ".meta.txt")
 
 
 @dataclass
@@ -73,15 +83,21 @@ class FlightLogRow:
     sent: bool
 
     def fields(self) -> list[str]:
+        times = [_format_time(self.t_s), _format_time(self.vehicle_time_s)]
         values: list[object] = [
-            self.t_s, self.vehicle_time_s, self.phase, self.mode,
+            self.phase, self.mode,
             *self.pos_ned_m, *self.vel_ned_mps, *self.ref_ned_m, self.ref_yaw_deg,
             *self.u, self.sp_roll_deg, self.sp_pitch_deg, self.sp_yaw_deg, self.sp_thrust_norm,
             self.solve_ms, self.iterations, self.status, self.fallback,
             *self.dist_ned_mps2, self.state_age_ms, self.missed_deadline, self.waypoint_index,
             *self.attitude_deg, self.loop_period_ms, self.sent,
         ]
-        return [_format(v) for v in values]
+        return times + [_format(v) for v in values]
+
+
+def _format_time(value: float) -> str:
+    """A time in seconds with fixed precision (µs), empty if not finite."""
+    return f"{value:.6f}" if math.isfinite(value) else ""
 
 
 def _format(value: object) -> str:
@@ -95,16 +111,20 @@ def _format(value: object) -> str:
 
 
 class FlightLog:
-    """Writes the flight log; every row is flushed so a reader (or a crash) sees it at once."""
+    """Writes the flight log and its sidecar; every row and event is flushed so a reader (or a
+    crash) sees it at once."""
 
     def __init__(self, path: str | Path, comments: dict[str, str]) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: TextIO | None = self.path.open("w", newline="")
-        self._file.write("# companion flight log\n")
-        self._file.write(UNITS_COMMENT)
+        self.meta_path = meta_path(self.path)
+        self._meta: TextIO | None = self.meta_path.open("w", encoding="utf-8")
+        self._meta.write("companion flight log\n")
+        self._meta.write(UNITS_COMMENT)
         for key, value in comments.items():
-            self._file.write(f"# {key}: {_format(value)}\n")
+            self._meta.write(f"{key}: {_format(value)}\n")
+        self._meta.flush()
+        self._file: TextIO | None = self.path.open("w", newline="")
         self._file.write(",".join(FLIGHT_LOG_COLUMNS) + "\n")
         self._file.flush()
         self.rows_written = 0
@@ -117,16 +137,17 @@ class FlightLog:
         self.rows_written += 1
 
     def comment(self, text: str) -> None:
-        """An event line (`# event: ...`) between rows: safety actions, mode changes."""
-        if self._file is None:
+        """A line in the sidecar (e.g. ``event: ...``: safety actions, mode changes)."""
+        if self._meta is None:
             return
-        self._file.write(f"# {_format(text)}\n")
-        self._file.flush()
+        self._meta.write(f"{text}".replace("\n", " ") + "\n")
+        self._meta.flush()
 
     def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        for f in (self._file, self._meta):
+            if f is not None:
+                f.close()
+        self._file = self._meta = None
 
     def __enter__(self) -> "FlightLog":
         return self

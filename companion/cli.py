@@ -30,8 +30,24 @@ SUBCOMMANDS = {
 }
 
 
+DISTRIBUTION = "px4-mpc-companion"
+"""The installed package that ships both ``companion`` and ``sitl-plant``."""
+
+
+def version_text(program: str) -> str:
+    """``"<program> <version>"`` of the installed distribution (``unknown`` if not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return f"{program} {version(DISTRIBUTION)}"
+    except PackageNotFoundError:
+        return f"{program} unknown (not installed)"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "--version":
+        print(version_text("companion"))
+        return 0
     if not args or args[0] in ("-h", "--help"):
         print("usage: companion {" + ",".join(SUBCOMMANDS) + "} ...\n")
         for name, (_, _, text) in SUBCOMMANDS.items():
@@ -52,14 +68,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     return int(getattr(module, func_name)(rest) or 0)
 
 
+CONTROLLER_CHOICES = ("mpc", "mpc-offset-free", "lqr", "pid", "lqr-preview", "pid-preview",
+                      "px4-position")
+"""``--controller`` values: companion.flight.config.CONTROLLER_NAMES, spelled out here so that
+``--help`` does not import the controllers (tests/test_config.py checks they agree)."""
+
+
 def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments shared by `fly` and `demo`."""
     p.add_argument("--mission", default="paper",
                    help="mission .toml or QGroundControl .plan file, or a bundled name "
                         "(paper, square, hover); default paper")
     p.add_argument("--config", help="app config TOML (default: the bundled configs/default.toml)")
-    p.add_argument("--controller", choices=("mpc", "mpc-offset-free", "lqr", "pid",
-                                            "px4-position"),
+    p.add_argument("--controller", choices=CONTROLLER_CHOICES,
                    help="override controller.name (px4-position: PX4's own position controller "
                         "flies the reference from position setpoints; PX4 vehicles only)")
     p.add_argument("--horizon", type=int, metavar="N", help="override the MPC horizon (steps)")
@@ -137,6 +158,25 @@ async def run_flight(options, ui_name: str, title: str):
             loop.remove_signal_handler(sig)
 
 
+def text_out(args: argparse.Namespace):
+    """Where human-readable lines go: stdout, or stderr with ``--json`` (stdout is JSON only)."""
+    return sys.stderr if getattr(args, "json", False) else sys.stdout
+
+
+def report_summary(summary, args: argparse.Namespace, **paths: str) -> None:
+    """The flight's summary: text lines, or with ``--json`` one ``{"summary": ...}`` line on
+    stdout (``paths`` — log, plot... — go into it too)."""
+    if getattr(args, "json", False):
+        import dataclasses
+        import json
+        body = {**dataclasses.asdict(summary), **paths}
+        print(json.dumps({"summary": body}, default=str), flush=True)
+        return
+    print_summary(summary)
+    for name, path in paths.items():
+        print(f"{name.replace('_file', '').replace('_', ' ')}: {path}")
+
+
 def print_summary(summary, out=None) -> None:
     out = out or sys.stdout
     print(f"outcome: {summary.outcome}", file=out)
@@ -173,7 +213,7 @@ def fly_main(argv: Sequence[str]) -> int:
         print(f"companion fly: {e}", file=sys.stderr)
         return 2
     summary = asyncio.run(run_flight(options, ui_kind(args), f"companion fly — {options.mission.name}"))
-    print_summary(summary)
+    report_summary(summary, args)
     return 0 if summary.outcome == "landed" else 1
 
 

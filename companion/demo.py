@@ -17,7 +17,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from companion.cli import add_flight_arguments, build_options, print_summary, run_flight, ui_kind
+from companion.cli import (add_flight_arguments, build_options, report_summary, run_flight, text_out,
+                           ui_kind)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -48,20 +49,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"companion demo: {e}", file=sys.stderr)
         return 2
     summary = asyncio.run(_demo(args, options, truth_path))
-    if summary is None:
-        return 1
-    print_summary(summary)
+    if isinstance(summary, int):
+        return summary
     summary_path = args.out / "summary.json"
     summary_path.write_text(json.dumps(dataclasses.asdict(summary), indent=2, default=str) + "\n")
-    print(f"summary: {summary_path}")
     png = args.out / "flight.png"
+    paths = {"summary_file": str(summary_path)}
     try:
         from companion.evaluation.plot import plot_flight
         plot_flight(log_path, png, truth_path=truth_path)
-        print(f"plot: {png}")
+        paths["plot"] = str(png)
     except ImportError as e:
-        print(f"plot skipped: companion.evaluation.plot unavailable ({e})")
-    print(f"plant ground truth: {truth_path}")
+        print(f"plot skipped: companion.evaluation.plot unavailable ({e})", file=text_out(args))
+    paths["plant_ground_truth"] = str(truth_path)
+    report_summary(summary, args, **paths)
     return 0 if summary.outcome == "landed" else 1
 
 
@@ -72,7 +73,7 @@ async def _demo(args: argparse.Namespace, options, truth_path: Path):
         async with PlantProcess(scenario=args.scenario, speed_factor=args.speed_factor,
                                 seed=args.seed, log_path=truth_path) as plant:
             print(f"plant: scenario {args.scenario}, speed x{args.speed_factor:g}, "
-                  f"vehicle at {plant.connect_url}", flush=True)
+                  f"vehicle at {plant.connect_url}", file=text_out(args), flush=True)
             options = dataclasses.replace(
                 options, connect_url=plant.connect_url,
                 config=dataclasses.replace(options.config, link=dataclasses.replace(
@@ -81,4 +82,4 @@ async def _demo(args: argparse.Namespace, options, truth_path: Path):
                                     f"companion demo — {options.mission.name} in {args.scenario}")
     except PlantError as e:
         print(f"companion demo: {e}", file=sys.stderr)
-        return None
+        return 2 if e.exit_code == 2 else 1  # 2: the plant refused an option (--scenario ...)

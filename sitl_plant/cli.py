@@ -141,6 +141,13 @@ async def _serve_until_signal(options) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``sitl-plant`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "--version":
+        from importlib.metadata import PackageNotFoundError, version
+        try:
+            print(f"sitl-plant {version('px4-mpc-companion')}")
+        except PackageNotFoundError:
+            print("sitl-plant unknown (not installed)")
+        return 0
     if argv and argv[0] == "bench":
         from sitl_plant.bench import main as bench_main
         return bench_main(argv[1:])

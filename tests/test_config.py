@@ -59,3 +59,37 @@ def test_bad_config_names_the_field(tmp_path, body, message):
     with pytest.raises(ConfigError) as e:
         load_config(p)
     assert "bad.toml" in str(e.value) and message in str(e.value)
+
+
+@pytest.mark.parametrize("url, message", [
+    ("udpin://localhost:14540", "use udpin://127.0.0.1:14540"),
+    ("udpin://my-drone:14540", "numeric address"),
+    ("udpin://127.0.0.1", "ADDRESS:PORT"),
+    ("udpin://127.0.0.1:70000", "1..65535"),
+])
+def test_a_connect_url_mavsdk_cannot_use_is_refused_before_connecting(url, message):
+    from companion.flight.config import ConfigError, load_config, with_overrides
+    with pytest.raises(ConfigError, match=message):
+        with_overrides(load_config(), connect_url=url)
+
+
+def test_numeric_and_serial_urls_are_taken():
+    from companion.flight.config import load_config, with_overrides
+    for url in ("udpin://127.0.0.1:14540", "udpin://0.0.0.0:14540", "udp://:14540",
+                "tcpout://192.168.1.5:5760", "serial:///dev/ttyACM0:57600"):
+        assert with_overrides(load_config(), connect_url=url).link.connect_url == url
+
+
+def test_the_cli_offers_every_controller_the_config_knows():
+    from companion.cli import CONTROLLER_CHOICES
+    from companion.flight.config import CONTROLLER_NAMES
+    assert set(CONTROLLER_CHOICES) == set(CONTROLLER_NAMES)
+
+
+def test_version_of_both_commands():
+    import subprocess
+    import sys
+    for module in ("companion", "sitl_plant"):
+        out = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True,
+                             text=True, timeout=60)
+        assert out.returncode == 0 and out.stdout.split()[1][0].isdigit(), out

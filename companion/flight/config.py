@@ -214,6 +214,9 @@ def _check(c: AppConfig, source: str) -> None:
                                                         "tcpout", "tcp", "serial"):
         raise fail("link.connect_url", f"unknown scheme in {c.link.connect_url!r} (use "
                    "udpin://HOST:PORT, tcpout://HOST:PORT or serial:///dev/PATH:BAUD)")
+    problem = network_url_problem(c.link.connect_url)
+    if problem:
+        raise fail("link.connect_url", problem)
     positive = {
         "link.autopilot_timeout_s": c.link.autopilot_timeout_s,
         "link.position_rate_hz": c.link.position_rate_hz,
@@ -241,6 +244,28 @@ def _check(c: AppConfig, source: str) -> None:
             raise fail(key, f"must be >= 0, got {value:g}")
     if not c.geofence.contains((0.0, 0.0, 0.0)):
         raise fail("geofence", "the box must contain the takeoff point (0, 0, 0)")
+
+
+def network_url_problem(url: str) -> str | None:
+    """What is wrong with a udp/tcp connection URL for MAVSDK, or None. MAVSDK 4.1 wants a
+    numeric address (a host name such as localhost ends in a bare SOCKET_ERROR)."""
+    import ipaddress
+    scheme, _, rest = url.partition("://")
+    if scheme == "serial":
+        return None
+    host, sep, port = rest.rpartition(":")
+    if not sep:
+        return f"{url!r}: expected {scheme}://ADDRESS:PORT, e.g. {scheme}://127.0.0.1:14540"
+    try:
+        if host:  # empty: every interface (the legacy udp://:PORT form)
+            ipaddress.ip_address(host)
+    except ValueError:
+        numeric = "127.0.0.1" if host == "localhost" else "a numeric address"
+        return (f"{url!r}: MAVSDK needs a numeric address, not the name {host!r} "
+                f"(use {scheme}://{numeric}:{port})")
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        return f"{url!r}: the port must be a number 1..65535, got {port!r}"
+    return None
 
 
 def with_overrides(config: AppConfig, *, controller: str | None = None,

@@ -27,6 +27,11 @@ _READY = re.compile(r"sitl-plant ready .*offboard=(\S+):(\d+)->(\S+):(\d+) "
 class PlantError(RuntimeError):
     """The plant did not start (the message carries the tail of its stderr)."""
 
+    def __init__(self, message: str, exit_code: int | None = None) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+        """The plant's exit code if it exited before it was ready (2: it refused an option)."""
+
 
 def end_with_parent() -> None:
     """In a child process (before exec, or as a worker's initializer; Linux): SIGTERM it when
@@ -110,8 +115,8 @@ class PlantProcess:
         except (asyncio.TimeoutError, PlantError) as e:
             tail = self._stderr_tail()
             await self.stop()
-            raise PlantError(f"sitl_plant did not become ready ({e or 'timeout'}): "
-                             f"{tail}") from None
+            raise PlantError(f"sitl_plant did not become ready ({e or 'timeout'}): {tail}",
+                             getattr(e, "exit_code", None)) from None
         m = _READY.search(line)
         assert m is not None
         self.ready_line = line
@@ -126,7 +131,8 @@ class PlantProcess:
         while True:
             raw = await self._proc.stdout.readline()
             if not raw:
-                raise PlantError(f"exited with code {await self._proc.wait()}")
+                code = await self._proc.wait()
+                raise PlantError(f"exited with code {code}", code)
             line = raw.decode(errors="replace").strip()
             if _READY.search(line):
                 return line

@@ -96,6 +96,7 @@ def test_vehicle_vanishing_stops_the_stream_and_the_companion_reattaches(tmp_pat
                                     tuning=config.tuning)
             flight = asyncio.create_task(fly(options, ui=ui))
             await ui.when(lambda s: s.phase == "mission" and s.mission_t_s > 1.0)
+            killed = time.monotonic()
             plant.kill()
             await plant.stop()
             # Listen where the companion's setpoints go (the dead plant's port).
@@ -103,6 +104,7 @@ def test_vehicle_vanishing_stops_the_stream_and_the_companion_reattaches(tmp_pat
             try:
                 await ui.when(lambda s: any("telemetry lost" in e for e in ui.events), 10.0)
                 reported = time.monotonic()
+                detected_after_s = reported - killed
                 await asyncio.sleep(1.0)
                 before = sniffer.count(SET_ATTITUDE_TARGET)
                 after = sniffer.count(SET_ATTITUDE_TARGET, after_s=reported + 0.05)
@@ -114,13 +116,16 @@ def test_vehicle_vanishing_stops_the_stream_and_the_companion_reattaches(tmp_pat
                                   plant_offboard_port=plant.plant_offboard_port)
             await second.start()
             summary = await asyncio.wait_for(flight, 60.0)
-            return summary, before, after, ui
+            return summary, before, after, ui, detected_after_s
         finally:
             await plant.stop()
             if second is not None:
                 await second.stop()
 
-    summary, before, after, ui = asyncio.run(run())
+    summary, before, after, ui, detected_after_s = asyncio.run(run())
+    # reported telemetry_timeout_s (1 s of vehicle time: 1 / SPEED wall s) after the vehicle
+    # went silent, not after MAVSDK's ~2-3 s timeouts; 0.1 s for the control step and polling
+    assert detected_after_s <= 1.0 / SPEED + 0.1, detected_after_s
     assert before > 0          # MAVSDK kept re-sending to the dead vehicle until we stopped it
     assert after == 0          # ... and nothing after the loss was reported
     assert summary.outcome.startswith("aborted: telemetry lost")

@@ -50,7 +50,8 @@ def test_signal_mid_flight_holds_lands_and_closes_the_log(tmp_path, sig):
     t_off = truth["t_s"][truth["mode"] == "OFFBOARD"][0]
     assert modes_after(truth, t_off)[:3] == ["OFFBOARD", "AUTO.LOITER", "AUTO.LAND"]
     assert truth["landed"][-1] == 1 and truth["armed"][-1] == 0
-    text = log.read_text()
-    assert text.rstrip().endswith("# outcome: interrupted")   # the log was closed properly
+    sidecar = log.with_name(log.stem + ".meta.txt").read_text()
+    assert sidecar.rstrip().endswith("outcome: interrupted")   # the log was closed properly
+    assert log.read_text().endswith("\n")                      # ... after a whole last row
     flight = read_flight_log(log)
     assert "hold" in set(flight["phase"]) and flight["phase"][-1] == "land"

@@ -173,19 +173,23 @@ class SetpointGate:
     def close(self, reason: str, *, stop_offboard: bool) -> bool:
         """Stop sending. With `stop_offboard`, also end MAVSDK's 20 Hz re-sending now
         (MAVSDK then requests HOLD; blocks up to ~2 s if the vehicle does not answer).
-        Returns True if this call closed an open gate."""
+        Returns True if this call closed an open gate. The gate is closed at once; the blocking
+        stop runs outside the lock, so a concurrent `send` returns False at once instead of
+        waiting ~2 s on a vehicle that has vanished (which held up the control loop)."""
         with self._lock:
             was_open = self._open
             self._open = False
             if was_open:
                 self.closed_reason = reason
-            if stop_offboard and not self._stream_stopped:
+            stop_now = stop_offboard and not self._stream_stopped
+            if stop_now:
                 self._stream_stopped = True
-                try:
-                    self._plugin.stop()
-                except Exception:   # OffboardError, or the plugin already destroyed
-                    pass   # the stream is stopped locally even when the HOLD request fails
-            return was_open
+        if stop_now:
+            try:
+                self._plugin.stop()
+            except Exception:   # OffboardError, or the plugin already destroyed
+                pass   # the stream is stopped locally even when the HOLD request fails
+        return was_open
 
     def shutdown(self) -> None:
         self._executor.shutdown(wait=False)
@@ -340,14 +344,16 @@ class VehicleLink:
             self.vehicle_clock.observe(q.timestamp_us * 1e-6, wall_s)
         self.quaternion = (q.w, q.x, q.y, q.z)
 
+    # Only the streamed topics above (30-100 Hz from the vehicle) count as hearing it: MAVSDK
+    # also publishes armed, mode, landed state and health from its own state, e.g. when its
+    # connection times out ~3 s later, which refreshed "last heard" and delayed the loss.
+
     def _on_armed(self, armed: bool) -> None:
-        self._rx()
         if armed != self.armed and self.armed is not None:
             self._event(f"vehicle {'armed' if armed else 'disarmed'}")
         self.armed = armed
 
     def _on_mode(self, mode: FlightMode) -> None:
-        self._rx()
         if mode != self.flight_mode:
             self.mode_changes.append((self.wall.now_s(), mode_name(mode)))
             previous = self.flight_mode
@@ -356,11 +362,9 @@ class VehicleLink:
                 self._event(f"mode {mode_name(previous)} -> {mode_name(mode)}")
 
     def _on_landed(self, state: LandedState) -> None:
-        self._rx()
         self.landed_state = state
 
     def _on_health(self, health: Any) -> None:
-        self._rx()
         self.health = health
 
     def _on_connected(self, connected: bool) -> None:
@@ -369,7 +373,7 @@ class VehicleLink:
         self.connected = connected
 
     def telemetry_age_s(self) -> float:
-        """Host seconds since the last telemetry message (any topic)."""
+        """Host seconds since the last streamed telemetry (position, attitude) arrived."""
         return self.wall.now_s() - self.last_rx_wall_s
 
     @property

@@ -113,6 +113,6 @@ class Watchdog:
                     continue
                 self._watching = False
             self.trips.append(reason)
-            self._close_stream(reason)
             if self._on_trip is not None:
-                self._on_trip(reason)
+                self._on_trip(reason)  # first: it only schedules; closing may block ~2 s
+            self._close_stream(reason)

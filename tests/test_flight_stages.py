@@ -184,8 +184,83 @@ def test_land_is_asked_again_while_the_vehicle_stays_in_hold():
     to_climb(m)
     m.check(obs(2.0), interrupted=True)
     t0 = m.stage_t0
-    assert m.advance(obs(t0 + 2.0, mode="AUTO.LOITER")) == []
-    assert kinds(m.advance(obs(t0 + 3.1, mode="AUTO.LOITER"))) == [Event, Land]
-    assert m.advance(obs(t0 + 6.5, mode="AUTO.LAND")) == []     # it is landing now
-    m.advance(obs(t0 + 61.0, mode="AUTO.LAND"))
+    aloft = ORIGIN + np.array([0.0, 0.0, -1.0])  # 1 m above the takeoff point
+    assert m.advance(obs(t0 + 2.0, pos=aloft, mode="AUTO.LOITER")) == []
+    assert kinds(m.advance(obs(t0 + 3.1, pos=aloft, mode="AUTO.LOITER"))) == [Event, Land]
+    assert m.advance(obs(t0 + 6.5, pos=aloft, mode="AUTO.LAND")) == []     # it is landing now
+    m.advance(obs(t0 + 61.0, pos=aloft, mode="AUTO.LAND"))
     assert m.stage == "done" and m.outcome.endswith("; landing not confirmed")
+
+
+# --- every stage has a way out, and interrupts count -------------------------------------------
+
+def test_a_first_interrupt_in_an_abort_the_machine_started_carries_on():
+    m = machine()
+    to_climb(m)
+    m.check(obs(2.0), trip="controller output stale")
+    assert m.stage == "hold"
+    actions = m.check(obs(2.2, mode="AUTO.LOITER"), interrupted=True)
+    assert actions[0] == TakeInterrupt() and m.stage == "hold"  # not a "second" interrupt
+    assert "carrying on" in actions[1].text
+    actions = m.check(obs(2.4, mode="AUTO.LOITER"), interrupted=True)
+    assert m.stage == "done" and "second interrupt" in actions[1].text
+
+
+def test_an_interrupt_while_yielded_ends_at_once_and_says_who_has_the_vehicle():
+    m = machine()
+    to_climb(m)
+    m.check(obs(2.0, mode="POSCTL"))
+    assert m.stage == "yielded"
+    actions = m.check(obs(2.5, mode="POSCTL"), interrupted=True)
+    assert actions[0] == TakeInterrupt() and m.stage == "done"
+    assert "second" not in actions[1].text and "vehicle in POSCTL" in actions[1].text
+    assert m.outcome.endswith("; interrupted, left in POSCTL")
+
+
+def test_yielded_ends_after_its_timeout_or_when_the_vehicle_goes_silent():
+    cfg = replace(AppConfig(), safety=SafetyConfig(yielded_timeout_s=10.0, reattach_timeout_s=5.0))
+    m = machine(cfg)
+    to_climb(m)
+    m.check(obs(2.0, mode="POSCTL"))
+    m.advance(obs(11.0, mode="POSCTL"))
+    assert m.stage == "yielded"
+    m.advance(obs(12.1, mode="POSCTL"))
+    assert m.stage == "done" and "not landed 10 s after yielding" in m.outcome
+    m = machine(cfg)
+    to_climb(m)
+    m.check(obs(2.0, mode="POSCTL"))
+    m.advance(obs(3.0, mode="POSCTL", telemetry_age_s=6.0))
+    assert m.stage == "done" and m.outcome.endswith("; vehicle not seen again")
+
+
+def test_a_link_lost_while_landing_is_said_at_once_not_after_the_landing_timeout():
+    m = machine(replace(AppConfig(), safety=SafetyConfig(abort_action="land")))
+    to_climb(m)
+    m.check(obs(2.0), interrupted=True)
+    assert m.stage == "px4-land"
+    m.advance(obs(3.0, mode="AUTO.LAND", telemetry_age_s=1.5))
+    assert m.stage == "lost" and m.outcome.endswith("; link lost while landing")
+
+
+def test_landing_is_confirmed_by_disarm_or_by_resting_at_the_takeoff_height():
+    for landed in (dict(armed=False), dict(pos=ORIGIN, vel=(0.0, 0.0, 0.05))):
+        m = machine(replace(AppConfig(), safety=SafetyConfig(abort_action="land")))
+        to_climb(m)
+        m.check(obs(2.0), interrupted=True)
+        m.advance(obs(3.0, mode="AUTO.LAND", **landed))
+        assert m.stage == "disarm", landed
+
+
+def test_land_is_never_sent_to_a_disarmed_vehicle():
+    m = machine(replace(AppConfig(), safety=SafetyConfig(abort_action="land")))
+    to_climb(m)
+    m.check(obs(2.0), interrupted=True)
+    t0 = m.stage_t0
+    aloft = ORIGIN + np.array([0.0, 0.0, -1.0])
+    actions = m.advance(obs(t0 + 3.1, pos=aloft, mode="AUTO.LOITER", armed=None))
+    assert Land() in actions  # armed unknown: ask again
+    m2 = machine(replace(AppConfig(), safety=SafetyConfig(abort_action="land")))
+    to_climb(m2)
+    m2.check(obs(2.0), interrupted=True)
+    actions = m2.advance(obs(m2.stage_t0 + 3.1, pos=aloft, mode="AUTO.LOITER", armed=False))
+    assert Land() not in actions

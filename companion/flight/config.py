@@ -83,6 +83,9 @@ class SafetyConfig:
     """After an abort to hold, hover this long before PX4 LAND, s."""
     reattach_timeout_s: float = 30.0
     """After a telemetry loss, wait this long (wall s) for the vehicle to come back."""
+    yielded_timeout_s: float = 120.0
+    """After yielding to another client (or a failsafe), watch this long (flight clock s) for
+    the vehicle to land and disarm; then end the flight, leaving it to whoever flies it."""
 
 
 @dataclass(frozen=True)
@@ -231,6 +234,7 @@ def _check(c: AppConfig, source: str) -> None:
         "safety.telemetry_timeout_s": c.safety.telemetry_timeout_s,
         "safety.watchdog_period_wall_s": c.safety.watchdog_period_wall_s,
         "safety.reattach_timeout_s": c.safety.reattach_timeout_s,
+        "safety.yielded_timeout_s": c.safety.yielded_timeout_s,
     }
     for key, value in positive.items():
         if not value > 0.0:

@@ -6,6 +6,7 @@ clock, no I/O, so every transition can be tested by handing it observations.
 
     preflight → warmup → engage → climb → mission → descend → px4-land → disarm → done
                   (abort)  hold → px4-land | yielded ;  lost → yielded | done
+                           px4-land → lost (link lost) ;  yielded → done (landed, silent, timeout)
 
 ``phase`` is the coarse label the log and the UI show: takeoff, mission, land, hold, abort, done.
 Times are flight-clock seconds; positions NED, m.
@@ -129,6 +130,9 @@ class StageMachine:
         self.offboard_attempts = 1
         self.land_attempts = 0
         self.disarm_attempts = 0
+        self.interrupts = 0
+        """Interrupt requests taken (the first of an abort the machine did not start carries
+        on with it; the next leaves the vehicle as it is)."""
         self._actions: list[Action] = []
 
     # ------------------------------------------------------------------------------------------
@@ -204,12 +208,25 @@ class StageMachine:
         elif interrupted and self.stage not in ("hold", "px4-land", "disarm", "yielded", "lost",
                                                 "done"):
             self.outcome = "interrupted"
+            self.interrupts += 1
             self._emit(TakeInterrupt(),
                        Event(f"interrupt: {self.safety_cfg.abort_action}, stop streaming"))
             self._abort_to(self.safety_cfg.abort_action, obs)
-        elif interrupted and self.stage in ("hold", "px4-land", "yielded", "lost"):
+        elif interrupted and self.stage in ("hold", "px4-land") and self.interrupts == 0:
+            self.interrupts += 1   # the abort was started by something else: go on with it
+            self._emit(TakeInterrupt(), Event(f"interrupt: already aborting ({self.stage}), "
+                                              "carrying on; interrupt again to leave the "
+                                              "vehicle as it is"))
+        elif interrupted and self.stage in ("hold", "px4-land"):
             self.outcome = (self.outcome or "interrupted") + "; left in " + obs.mode
             self._emit(TakeInterrupt(), Event("second interrupt: leaving the vehicle as it is"))
+            self.set_stage("done", None, t)
+        elif interrupted and self.stage in ("yielded", "lost"):
+            # Not commanding it anyway: end at once, saying who has the vehicle.
+            self.interrupts += 1
+            self.outcome = (self.outcome or "interrupted") + f"; interrupted, left in {obs.mode}"
+            self._emit(TakeInterrupt(), Event(f"interrupt: not commanding the vehicle "
+                                              f"({self.stage}); ending, vehicle in {obs.mode}"))
             self.set_stage("done", None, t)
         elif self.stage in OFFBOARD_STAGES and self.offboard_confirmed and obs.mode != "OFFBOARD":
             self._emit(Yield(f"mode switched to {obs.mode}"),
@@ -332,11 +349,23 @@ class StageMachine:
         elif obs.on_ground and stage_t > 0.5:
             self.set_stage("disarm", None, obs.t_s)
 
+    def _landed(self, obs: Observation) -> bool:
+        """Landed by any sign the link gives: the landed state, PX4 having disarmed, or resting
+        at the takeoff height."""
+        height = self.origin[2] - float(obs.pos_ned_m[2])
+        resting = height < 0.15 and float(np.linalg.norm(obs.vel_ned_mps)) < 0.2
+        return obs.on_ground or obs.armed is False or resting
+
     def _from_px4_land(self, obs: Observation, stage_t: float) -> None:
         retry_due = stage_t > 3.0 * (self.land_attempts + 1)
-        if obs.on_ground:
+        if obs.telemetry_age_s > self.safety_cfg.telemetry_timeout_s:
+            self.outcome = (self.outcome or "landing") + "; link lost while landing"
+            self._emit(Event(f"telemetry lost while landing ({obs.telemetry_age_s:.1f} s "
+                             "silent): waiting for the vehicle"))
+            self.set_stage("lost", "abort", obs.t_s)
+        elif self._landed(obs):
             self.set_stage("disarm", "land" if self.phase == "land" else self.phase, obs.t_s)
-        elif (retry_due and obs.mode in ("AUTO.LOITER", "OFFBOARD")
+        elif (retry_due and obs.mode in ("AUTO.LOITER", "OFFBOARD") and obs.armed is not False
               and self.land_attempts < 5 and not obs.command_busy):
             self.land_attempts += 1      # LAND was refused or lost: ask again
             self._emit(Event(f"vehicle still in {obs.mode}: PX4 LAND again"), Land())
@@ -348,6 +377,16 @@ class StageMachine:
     def _from_yielded(self, obs: Observation, stage_t: float) -> None:
         if obs.on_ground and obs.armed is False:
             self.set_stage("done", "done", obs.t_s)
+        elif obs.telemetry_age_s > self.safety_cfg.reattach_timeout_s:
+            self.outcome = (self.outcome or "yielded") + "; vehicle not seen again"
+            self._emit(Event("vehicle silent while yielded: ending"))
+            self.set_stage("done", "abort", obs.t_s)
+        elif stage_t > self.safety_cfg.yielded_timeout_s:
+            self.outcome = (self.outcome or "yielded") + (
+                f"; not landed {self.safety_cfg.yielded_timeout_s:g} s after yielding "
+                f"(left in {obs.mode} to whoever flies it)")
+            self._emit(Event("yielded for too long: ending, the vehicle is someone else's"))
+            self.set_stage("done", "abort", obs.t_s)
 
     def _from_lost(self, obs: Observation, stage_t: float) -> None:
         if obs.telemetry_age_s < 0.5:

@@ -25,13 +25,13 @@ not finite or negative, naming the field.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from companion.control.user_files import InputFileError, parse_toml, read_text
 from companion.control.tuning import Tuning, TuningError, tuning_from_dict
 
 R2_MIN = 0.8
@@ -394,9 +394,9 @@ def load_vehicle_model(path: str | Path) -> VehicleModel:
     if not p.is_file():
         raise IdentificationError(f"vehicle file {path}: no such file")
     try:
-        doc = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise IdentificationError(f"vehicle file {p.name}: not valid TOML: {e}") from None
+        doc = parse_toml(read_text(p))
+    except InputFileError as e:
+        raise IdentificationError(f"vehicle file {p.name}: {e}") from None
     return vehicle_model_from_dict(doc, f"vehicle file {p.name}")
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from companion.control.model import GRAVITY_MPS2
+from companion.control.user_files import InputFileError, parse_toml, read_text
 
 PROFILE_NAMES = ("default", "paper")
 TERMINAL_SET_MODES = ("hard", "soft", "none")
@@ -282,13 +282,19 @@ def _validate(t: Tuning) -> None:
             raise _fail(name, f"must be > 0, got {value!r}")
         if value < 0:
             raise _fail(name, f"must be >= 0, got {value!r}")
-    for name, lowest in (("rotor_count", 1), ("horizon_steps", 1), ("osqp_max_iter", 1),
-                         ("osqp_check_termination", 0)):
+    for name, lowest, highest in (("rotor_count", 1, 16), ("horizon_steps", 1, 200),
+                                  ("osqp_max_iter", 1, 10_000_000),
+                                  ("osqp_check_termination", 0, 100_000)):
         value = getattr(t, name)
         if isinstance(value, bool) or not isinstance(value, int):
             raise _fail(name, f"expected an integer, got {value!r}")
         if value < lowest:
             raise _fail(name, f"must be >= {lowest}, got {value}")
+        if value > highest:
+            raise _fail(name, f"must be <= {highest}, got {value}")
+    for name, lowest in (("control_dt_s", 0.001), ("ts_s", 0.001)):
+        if getattr(t, name) < lowest:   # faster than 1 kHz: no vehicle link carries it
+            raise _fail(name, f"must be >= {lowest:g} s, got {getattr(t, name)!r}")
     if not isinstance(t.osqp_polish, bool):
         raise _fail("osqp_polish", f"expected true or false, got {t.osqp_polish!r}")
     if t.terminal_set not in TERMINAL_SET_MODES:
@@ -390,11 +396,14 @@ def load_tuning(path_or_profile: str) -> Tuning:
         if not path.is_file():
             raise TuningError(f"{path_or_profile}: no such tuning file or profile "
                               f"(profiles: {', '.join(PROFILE_NAMES)})")
-        text = path.read_text()
         source = str(path)
+        try:
+            text = read_text(path)
+        except InputFileError as exc:
+            raise TuningError(f"{source}: {exc}") from None
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+        data = parse_toml(text)
+    except InputFileError as exc:
         raise TuningError(f"{source}: {exc}") from None
     base = None
     if "profile" in data:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import typing
 from dataclasses import dataclass, field
 from importlib import resources
@@ -21,6 +20,7 @@ from typing import Any
 
 from companion.control.factory import CONTROLLER_NAMES as OUR_CONTROLLERS
 from companion.control.tuning import Tuning, TuningError, load_tuning, tuning_from_dict
+from companion.control.user_files import InputFileError, parse_toml, read_text
 
 PX4_POSITION = "px4-position"
 """Not our controller: the reference streamed as position setpoints, flown by PX4's own
@@ -131,11 +131,15 @@ def load_config(path: str | Path | None = None) -> AppConfig:
         p = Path(path)
         if not p.is_file():
             raise ConfigError(f"config {path}: no such file")
-        text, source = p.read_text(), p.name
+        source = p.name
+        try:
+            text = read_text(p)
+        except InputFileError as e:
+            raise ConfigError(f"config {source}: {e}") from None
     try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"config {source}: not valid TOML: {e}") from None
+        doc = parse_toml(text)
+    except InputFileError as e:
+        raise ConfigError(f"config {source}: {e}") from None
     return config_from_dict(doc, source)
 
 
@@ -204,6 +208,13 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
     raise TypeError(f"{where}: unsupported field type {hint}")   # a bug in this module
 
 
+MAXIMA = {"s": 3600.0, "mps": 20.0, "m": 100.0, "hz": 1000.0}
+"""Upper bounds by unit suffix (s, m/s, m, Hz): no flight needs more, and a huge value (1e10)
+would overflow the watchdog's timers or stall the flight for ever."""
+MAXIMA_BY_FIELD = {"safety.watchdog_period_wall_s": 1.0, "flight.start_tolerance_m": 10.0}
+"""Tighter bounds for single fields (a watchdog that checks less than once a second is none)."""
+
+
 def _check(c: AppConfig, source: str) -> None:
     def fail(field_path: str, message: str) -> ConfigError:
         return ConfigError(f"config {source}: {field_path}: {message}")
@@ -239,13 +250,19 @@ def _check(c: AppConfig, source: str) -> None:
     for key, value in positive.items():
         if not value > 0.0:
             raise fail(key, f"must be > 0, got {value:g}")
+        high = MAXIMA.get(key.rsplit(".", 1)[1].rsplit("_", 1)[-1], math.inf)
+        if key in MAXIMA_BY_FIELD:
+            high = MAXIMA_BY_FIELD[key]
+        if not value <= high:
+            raise fail(key, f"must be at most {high:g}, got {value:g}")
     if c.flight.offboard_warmup_s <= 1.0:
         raise fail("flight.offboard_warmup_s", f"must be > 1 s (PX4 wants more than 1 s of "
                    f"setpoints before OFFBOARD), got {c.flight.offboard_warmup_s:g}")
     for key, value in {"flight.start_settle_s": c.flight.start_settle_s,
-                       "safety.hold_before_land_s": c.safety.hold_before_land_s}.items():
-        if value < 0.0:
-            raise fail(key, f"must be >= 0, got {value:g}")
+                       "safety.hold_before_land_s": c.safety.hold_before_land_s,
+                       "flight.offboard_warmup_s": c.flight.offboard_warmup_s}.items():
+        if not 0.0 <= value <= MAXIMA["s"]:
+            raise fail(key, f"must be within 0..{MAXIMA['s']:g} s, got {value:g}")
     if not c.geofence.contains((0.0, 0.0, 0.0)):
         raise fail("geofence", "the box must contain the takeoff point (0, 0, 0)")
 

@@ -17,15 +17,15 @@ relative to the plan's home).
 
 from __future__ import annotations
 
-import json
 import math
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
+from companion.control.user_files import InputFileError, parse_json, parse_toml, read_text
 
 
 class MissionError(ValueError):
@@ -76,7 +76,10 @@ def load_mission(path: str | Path) -> Mission:
     if not p.is_file():
         raise MissionError(f"mission {text_path}: no such file (bundled missions: "
                            f"{', '.join(_BUNDLED)})")
-    text = p.read_text()
+    try:
+        text = read_text(p)
+    except InputFileError as e:
+        raise MissionError(f"mission {p.name}: {e}") from None
     if p.suffix == ".plan":
         return _parse_plan(text, source=p.name)
     if p.suffix == ".toml":
@@ -92,9 +95,9 @@ _WAYPOINT_KEYS = {"pos_ned_m", "yaw_deg", "hold_s", "speed_mps"}
 
 def _parse_toml(text: str, source: str) -> Mission:
     try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise MissionError(f"mission {source}: not valid TOML: {e}") from None
+        doc = parse_toml(text)
+    except InputFileError as e:
+        raise MissionError(f"mission {source}: {e}") from None
     unknown = set(doc) - {"mission", "waypoints"}
     if unknown:
         raise MissionError(f"mission {source}: unknown table(s) {sorted(unknown)} "
@@ -146,17 +149,42 @@ def _number(value: object, source: str, field: str) -> float:
     return float(value)
 
 
+MAX_HORIZONTAL_M = 10_000.0
+"""Largest north/east distance of a waypoint from the takeoff point, m."""
+MAX_HEIGHT_M = 1_000.0
+"""Highest waypoint above the takeoff point, m."""
+MAX_HOLD_S = 86_400.0
+"""Longest hold at a waypoint (a day), s."""
+SPEED_RANGE_MPS = (0.05, 50.0)
+"""A ramp's speed, m/s (0 means a step)."""
+
+
 def _validated(mission: Mission) -> Mission:
+    """Every waypoint finite and inside the bounds above; MissionError naming the field."""
     for i, wp in enumerate(mission.waypoints):
         where = f"mission {mission.source}: waypoints[{i}]"
-        if wp.pos_ned_m[2] >= 0.0:
-            raise MissionError(f"{where}.pos_ned_m: down = {wp.pos_ned_m[2]:g} m is not above "
+        values = (*wp.pos_ned_m, wp.yaw_deg, wp.hold_s, wp.speed_mps)
+        if not all(math.isfinite(v) for v in values):
+            raise MissionError(f"{where}: every number must be finite, got {values!r}")
+        north, east, down = wp.pos_ned_m
+        if max(abs(north), abs(east)) > MAX_HORIZONTAL_M:
+            raise MissionError(f"{where}.pos_ned_m: ({north:g}, {east:g}) m is more than "
+                               f"{MAX_HORIZONTAL_M:g} m from the takeoff point")
+        if down >= 0.0:
+            raise MissionError(f"{where}.pos_ned_m: down = {down:g} m is not above "
                                "the takeoff point (down must be < 0)")
-        if wp.hold_s < 0.0:
-            raise MissionError(f"{where}.hold_s: must be >= 0 s, got {wp.hold_s:g}")
-        if wp.speed_mps < 0.0:
-            raise MissionError(f"{where}.speed_mps: must be >= 0 m/s (0 = step), "
-                               f"got {wp.speed_mps:g}")
+        if down < -MAX_HEIGHT_M:
+            raise MissionError(f"{where}.pos_ned_m: {-down:g} m above the takeoff point is "
+                               f"more than {MAX_HEIGHT_M:g} m")
+        if abs(wp.yaw_deg) > 3600.0:
+            raise MissionError(f"{where}.yaw_deg: {wp.yaw_deg:g} deg is not a heading")
+        if not 0.0 <= wp.hold_s <= MAX_HOLD_S:
+            raise MissionError(f"{where}.hold_s: must be >= 0 s and <= {MAX_HOLD_S:g} s, "
+                               f"got {wp.hold_s:g}")
+        low, high = SPEED_RANGE_MPS
+        if wp.speed_mps != 0.0 and not low <= wp.speed_mps <= high:
+            raise MissionError(f"{where}.speed_mps: must be 0 (a step) or within "
+                               f"{low:g}..{high:g} m/s, got {wp.speed_mps:g}")
     return mission
 
 
@@ -190,22 +218,21 @@ def ned_from_global(lat_deg: float, lon_deg: float, ref_lat_deg: float,
 
 def _parse_plan(text: str, source: str) -> Mission:
     try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise MissionError(f"mission {source}: not valid JSON: {e}") from None
+        doc = parse_json(text)
+    except InputFileError as e:
+        raise MissionError(f"mission {source}: {e}") from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise MissionError(f"mission {source}: not a QGroundControl plan (fileType != 'Plan')")
     mission = doc.get("mission")
     if not isinstance(mission, dict):
         raise MissionError(f"mission {source}: missing 'mission' object")
     home = mission.get("plannedHomePosition")
-    if not (isinstance(home, list) and len(home) == 3
-            and all(isinstance(v, (int, float)) for v in home)):
+    if not (isinstance(home, list) and len(home) == 3):
         raise MissionError(f"mission {source}: mission.plannedHomePosition: expected "
                            "[lat_deg, lon_deg, alt_m]")
-    home_lat_lon_alt = (float(home[0]), float(home[1]), float(home[2]))
+    home_lat_lon_alt = _lat_lon_alt(home, f"mission {source}: mission.plannedHomePosition")
     speed = mission.get("hoverSpeed", 0.0)
-    speed = float(speed) if isinstance(speed, (int, float)) else 0.0
+    speed = _number(speed, source, "mission.hoverSpeed") if speed is not None else 0.0
     items = mission.get("items")
     if not isinstance(items, list):
         raise MissionError(f"mission {source}: mission.items: expected a list")
@@ -217,6 +244,9 @@ def _parse_plan(text: str, source: str) -> Mission:
             kind = item.get("type") if isinstance(item, dict) else type(item).__name__
             raise MissionError(f"{where}: only simple items are supported, got {kind!r}")
         if item.get("command") == _MAV_CMD_NAV_LAND:
+            if i + 1 < len(items):   # they would be dropped without a word
+                raise MissionError(f"mission {source}: mission.items[{i + 1}:]: items after "
+                                   f"NAV_LAND (items[{i}]) are never flown; remove them")
             break   # the companion lands by itself after the last waypoint
         waypoint = _plan_waypoint(item, where, home_lat_lon_alt, yaw_deg,
                                   speed if waypoints else 0.0)
@@ -240,8 +270,14 @@ def _plan_waypoint(item: dict, where: str, home: tuple[float, float, float],
     if not isinstance(params, list) or len(params) != 7:
         raise MissionError(f"{where}.params: expected 7 values")
     hold_s, _, _, yaw, lat, lon, alt = params
-    if alt is None or not isinstance(alt, (int, float)):
+    if command == _MAV_CMD_NAV_TAKEOFF:
+        hold_s = 0.0   # NAV_TAKEOFF's param1 is a pitch, not a hold time
+    if alt is None:
         raise MissionError(f"{where}.params[6]: altitude missing")
+    alt = _plan_number(alt, f"{where}.params[6]")
+    hold_s = 0.0 if hold_s is None else _plan_number(hold_s, f"{where}.params[0]")
+    if yaw is not None:
+        yaw = _plan_number(yaw, f"{where}.params[3]")
     if frame in (_MAV_FRAME_GLOBAL_RELATIVE_ALT, _MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
         down = -float(alt)
     elif frame in (_MAV_FRAME_GLOBAL, _MAV_FRAME_GLOBAL_INT):
@@ -253,14 +289,31 @@ def _plan_waypoint(item: dict, where: str, home: tuple[float, float, float],
                                                 and isinstance(lon, (int, float))
                                                 and (lat != 0 or lon != 0)):
         lat, lon = home_lat, home_lon
-    if not (isinstance(lat, (int, float)) and isinstance(lon, (int, float))):
+    if lat is None or lon is None:
         raise MissionError(f"{where}.params[4:6]: latitude/longitude missing")
-    north, east = ned_from_global(float(lat), float(lon), home_lat, home_lon)
-    if isinstance(yaw, (int, float)) and math.isfinite(yaw):
-        yaw_deg = float(yaw)
-    return Waypoint(pos_ned_m=(north, east, down), yaw_deg=yaw_deg,
-                    hold_s=float(hold_s) if isinstance(hold_s, (int, float)) else 0.0,
+    lat, lon, _ = _lat_lon_alt([lat, lon, 0.0], f"{where}.params[4:6]")
+    north, east = ned_from_global(lat, lon, home_lat, home_lon)
+    if yaw is not None:
+        yaw_deg = yaw
+    return Waypoint(pos_ned_m=(north, east, down), yaw_deg=yaw_deg, hold_s=hold_s,
                     speed_mps=speed_mps)
+
+
+def _plan_number(value: object, where: str) -> float:
+    """A finite number from a plan; MissionError otherwise (never silently 0)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise MissionError(f"{where}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _lat_lon_alt(values: list, where: str) -> tuple[float, float, float]:
+    """(lat deg, lon deg, alt m), finite and in range; MissionError otherwise."""
+    lat, lon, alt = (_plan_number(v, where) for v in values)
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise MissionError(f"{where}: latitude {lat:g} / longitude {lon:g} out of range")
+    if abs(alt) > 100_000.0:
+        raise MissionError(f"{where}: altitude {alt:g} m is not an altitude")
+    return lat, lon, alt
 
 
 # --- reference trajectory -------------------------------------------------------------------

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -125,6 +126,20 @@ class ServerOptions:
 
 def _default(value: int | None, fallback: int) -> int:
     return fallback if value is None else value
+
+
+READY_LINE = re.compile(r"sitl-plant ready instance=\d+ sysid=(\d+) offboard=([\d.]+):(\d+)->\S+ "
+                        r"gcs=([\d.]+):(\d+)->")
+"""What :meth:`PlantServer.ready_line` prints, for the tools that start a plant and read it."""
+
+
+def parse_ready_line(line: str) -> tuple[int, tuple[str, int], tuple[str, int]]:
+    """(system id, offboard link address, GCS link address) from the plant's ready line;
+    RuntimeError if ``line`` is not one."""
+    m = READY_LINE.search(line)
+    if not m:
+        raise RuntimeError(f"not a sitl-plant ready line: {line!r}")
+    return int(m.group(1)), (m.group(2), int(m.group(3))), (m.group(4), int(m.group(5)))
 
 
 class SimClock:

@@ -22,6 +22,8 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_plant.server import parse_ready_line
+
 LEVEL = [1.0, 0.0, 0.0, 0.0]
 
 
@@ -30,10 +32,8 @@ def _start_plant(speed: float, listen_port: int) -> tuple[subprocess.Popen, tupl
            "--offboard-local-port", "0", "--gcs-local-port", "0",
            "--offboard-remote-port", str(listen_port), "--gcs-remote-port", str(listen_port + 1)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    line = proc.stdout.readline()
-    offboard = line.split("offboard=")[1].split("->")[0]
-    host, port = offboard.rsplit(":", 1)
-    return proc, (host, int(port))
+    _, offboard, _ = parse_ready_line(proc.stdout.readline())
+    return proc, offboard
 
 
 def fly(speed: float, sim_s: float) -> dict:

@@ -85,9 +85,16 @@ class PreviewFeedForward:
 def resample_reference(reference: np.ndarray, ts_s: float, dt_s: float) -> np.ndarray:
     """Reference rows at ``t + j dt_s`` (j = 0 .. as far as the rows reach) from rows at
     ``t + k ts_s``, linearly interpolated; at least two rows (the last one repeated)."""
+    span_s = (reference.shape[0] - 1) * ts_s
+    count = max(2, int(round(span_s / dt_s)) + 1)
+    return _rows_at(reference, ts_s, np.arange(count) * dt_s)
+
+
+def _rows_at(reference: np.ndarray, ts_s: float, at_s: np.ndarray) -> np.ndarray:
+    """Rows ``ts_s`` apart, linearly interpolated at the times ``at_s`` after row 0 (the last
+    row beyond them), one row per time."""
     times = np.arange(reference.shape[0]) * ts_s
-    count = max(2, int(round(times[-1] / dt_s)) + 1)
-    at = np.minimum(np.arange(count) * dt_s, times[-1])
+    at = np.minimum(at_s, times[-1])
     return np.column_stack([np.interp(at, times, reference[:, i])
                             for i in range(reference.shape[1])])
 
@@ -154,9 +161,7 @@ class PidController:
 def reference_ahead(reference: np.ndarray, ts_s: float, ahead_s: float) -> np.ndarray:
     """The reference row ``ahead_s`` after row 0 (rows ``ts_s`` apart, interpolated; the last
     row beyond the preview), as a (1, 6) reference."""
-    times = np.arange(reference.shape[0]) * ts_s
-    at = min(ahead_s, times[-1])
-    return np.array([[np.interp(at, times, reference[:, i]) for i in range(reference.shape[1])]])
+    return _rows_at(reference, ts_s, np.array([ahead_s]))
 
 
 def _constrain_xy(v_pos: np.ndarray, v_ff: np.ndarray, v_max: float) -> np.ndarray:

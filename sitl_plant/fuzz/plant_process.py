@@ -4,7 +4,6 @@ ports, its ready line read, stopped with SIGTERM, its stderr kept in a file."""
 from __future__ import annotations
 
 import os
-import re
 import select
 import signal
 import subprocess
@@ -14,9 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-_READY = re.compile(r"sitl-plant ready .*?sysid=(\d+) offboard=([\d.]+):(\d+)->\S+ "
-                    r"gcs=([\d.]+):(\d+)->")
-
+from sitl_plant.server import parse_ready_line
 
 @dataclass(frozen=True)
 class PlantLinks:
@@ -55,12 +52,12 @@ class PlantProcess:
                                          env=env)
         ready, _, _ = select.select([self.proc.stdout], [], [], timeout_s)
         line = self.proc.stdout.readline() if ready else ""
-        m = _READY.search(line)
-        if not m:
+        try:
+            sysid, offboard, gcs = parse_ready_line(line)
+        except RuntimeError:
             self.close()
             raise RuntimeError(f"plant did not start: {line!r}\n{self.stderr_path.read_text()}")
-        return PlantLinks(int(m.group(1)), (m.group(2), int(m.group(3))),
-                          (m.group(4), int(m.group(5))))
+        return PlantLinks(sysid, offboard, gcs)
 
     def alive(self) -> bool:
         """The child is running."""

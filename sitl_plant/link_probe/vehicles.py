@@ -4,7 +4,6 @@ process on ephemeral ports, or PX4 SITL by the user's shell commands on its defa
 from __future__ import annotations
 
 import contextlib
-import re
 import select
 import signal
 import subprocess
@@ -14,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Iterator, Sequence
 
 from sitl_plant.link_probe.wire import HOST, Endpoint, Wire, now
+from sitl_plant.server import parse_ready_line
 
 PX4_OFFBOARD_PORT, PX4_OFFBOARD_CLIENT_PORT = 14580, 14540
 PX4_GCS_PORT, PX4_GCS_CLIENT_PORT = 18570, 14550
@@ -43,18 +43,6 @@ class Session:
         """A new endpoint on an ephemeral port talking to the vehicle's ``offboard``/``gcs`` link."""
         dest = self.off_addr if link == "offboard" else self.gcs_addr
         return self.wire.add(Endpoint(name, dest, 0, self.system_id))
-
-
-READY = re.compile(r"sitl-plant ready instance=\d+ sysid=(\d+) offboard=([\d.]+):(\d+)->\S+ "
-                   r"gcs=([\d.]+):(\d+)->")
-
-
-def parse_ready_line(line: str) -> tuple[int, tuple[str, int], tuple[str, int]]:
-    """(system id, offboard link address, GCS link address) from the plant's ready line."""
-    m = READY.search(line)
-    if not m:
-        raise RuntimeError(f"not a sitl-plant ready line: {line!r}")
-    return int(m.group(1)), (m.group(2), int(m.group(3))), (m.group(4), int(m.group(5)))
 
 
 class PlantVehicle:

@@ -14,6 +14,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from server_harness import LEVEL, MavClient, PlantProcess, free_udp_port, free_udp_socket
 from sitl_plant.vehicle import load_vehicle
 
+PHYSICS_DT_S = 1 / 500  # the plant's default physics rate
+
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 TEMP_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 
@@ -167,7 +169,11 @@ def test_offboard_loss_failsafe_holds_then_lands_per_com_obl_rc_act(tmp_path):
         first_on = np.flatnonzero(window)[0]
         assert failsafe[first_on] == 0
         last_rx = truth["sp_rx_t_s"][onset]
-        assert 1.0 <= t[onset] - last_rx <= 1.1  # COM_OF_LOSS_T + 0.1 s
+        # PX4's commander checks at 10 Hz: the first check after COM_OF_LOSS_T (1 s) of silence.
+        # A truth row carries the status at the start of its physics step, so the onset row
+        # is one step after the check (two with float rounding of the step times).
+        check = np.ceil((last_rx + 1.0 + 1e-6) / 0.1) * 0.1
+        assert check - 1e-9 <= t[onset] <= check + 2 * PHYSICS_DT_S + 1e-9
     # POSCTL without RC: PX4's emergency descent at MPC_LAND_SPEED (as measured on PX4 SITL)
     hold = (mode == "POSCTL") & (t > t[mode == "POSCTL"][0] + 1.0)  # past the first second
     height = -truth["pos_d_m"][hold]

@@ -140,8 +140,9 @@ def test_qgc_plan_waypoints_become_ned_relative_to_home(tmp_path):
 
 def test_qgc_plan_errors(tmp_path):
     path = tmp_path / "m.plan"
-    path.write_text(json.dumps(_plan([_wp(HOME[0], HOME[1], 5.0, command=178)])))
-    with pytest.raises(MissionError, match=r"items\[0\]: command 178 is not supported"):
+    path.write_text(json.dumps(_plan([_wp(HOME[0], HOME[1], 5.0, command=195)])))
+    with pytest.raises(MissionError, match=r"items\[0\]: command 195 \(DO_SET_ROI_LOCATION\) "
+                                           "is not supported"):
         load_mission(path)
     path.write_text(json.dumps(_plan([{"type": "ComplexItem", "complexItemType": "survey"}])))
     with pytest.raises(MissionError, match="only simple items"):

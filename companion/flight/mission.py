@@ -2,30 +2,41 @@
 
 A mission is a list of waypoints in the local NED frame, metres, relative to the point where the
 vehicle took off (its position when armed). The first waypoint is the mission *start*: the
-vehicle climbs there under the controller before the mission clock starts. From then on the
-reference is a pure function of mission time (`MissionReference`), so the controller can be fed
-the reference over its whole horizon (reference preview) and two flights of one mission can be
-compared sample by sample.
+vehicle climbs straight up to the start's height and then flies to it under the controller,
+as PX4 takes off, before the mission clock starts. From then on the reference is a pure
+function of mission time (`MissionReference`), so the controller can be fed the reference over
+its whole horizon (reference preview) and two flights of one mission can be compared sample by
+sample. A waypoint with an acceptance radius is a gate: mission time waits at the reference's
+arrival there until the vehicle is within the radius (`StageMachine`), and its hold starts then,
+as PX4 counts a waypoint's time inside from its arrival.
 
 Between waypoints the reference either *steps* (the paper's experiment: `speed_mps` absent or 0)
 or moves along the straight line at `speed_mps`; it then stays at the waypoint for `hold_s`.
 
-Sources: our TOML format (see `companion/missions/*.toml`) or a QGroundControl `.plan` file
-(its simple MAV_CMD_NAV_WAYPOINT items: hold time param1, yaw param4, lat/lon/alt converted to NED
-relative to the plan's home).
+Sources: our TOML format (see `companion/missions/*.toml`; time-based unless a waypoint gives
+`acceptance_m`) or a QGroundControl `.plan` file (`qgc_plan.py`: waypoints, loiter-time, takeoff,
+speed changes, land and RTL, with PX4's acceptance radii, and the plan's geofence and rally
+points; `anchor_plan` places it relative to the takeoff point).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
 from companion.control.user_files import InputFileError, parse_json, parse_toml, read_text
+from companion.flight.fence import Fence
+from companion.flight.qgc_plan import (DO_CHANGE_SPEED, NAV_LAND, NAV_LOITER_TIME,
+                                       NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, Plan, PlanError,
+                                       PlanItem, ned_from_global, parse_plan)
+
+__all__ = ["Mission", "MissionError", "MissionReference", "Waypoint", "load_mission",
+           "ned_from_global"]
 
 
 class MissionError(ValueError):
@@ -42,6 +53,13 @@ class Waypoint:
     """Time the reference stays here once it has arrived, s."""
     speed_mps: float
     """Speed of the reference on the way here, m/s; 0 = step to the waypoint at once."""
+    acceptance_m: float = math.inf
+    """Reached once the vehicle is this close horizontally (and within PX4_ALT_ACCEPTANCE_M
+    vertically), m; inf: by time alone (the reference's arrival)."""
+    kind: str = "waypoint"
+    """What the plan item was: waypoint, takeoff, loiter, land (fly there to land) or rtl."""
+    amsl: bool = False
+    """Its altitude was given AMSL in a plan (re-referenced by `anchor_plan`)."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +69,17 @@ class Mission:
     """Non-empty; waypoints[0] is the mission start."""
     source: str
     """Where it was loaded from (file name or bundled name), for logs."""
+    fence: Fence = Fence()
+    """The plan's geofence, horizontal, m relative to the takeoff point (empty: none)."""
+    planned_home: tuple[float, float, float] | None = None
+    """A plan's plannedHomePosition (lat deg, lon deg, alt m AMSL); None for TOML missions."""
+    rally_ned_m: tuple[tuple[float, float, float], ...] = ()
+    """A plan's rally points, NED m relative to the takeoff point."""
+    transit_speed_mps: float = 0.0
+    """Speed of the flight from the top of the climb to the start, m/s (0: the takeoff
+    speed)."""
+    notes: tuple[str, ...] = ()
+    """What the loader wants the user to know (speed changes, ...)."""
 
     @property
     def start(self) -> Waypoint:
@@ -90,7 +119,7 @@ def load_mission(path: str | Path) -> Mission:
 # --- TOML -----------------------------------------------------------------------------------
 
 _MISSION_KEYS = {"name", "speed_mps", "yaw_deg"}
-_WAYPOINT_KEYS = {"pos_ned_m", "yaw_deg", "hold_s", "speed_mps"}
+_WAYPOINT_KEYS = {"pos_ned_m", "yaw_deg", "hold_s", "speed_mps", "acceptance_m"}
 
 
 def _parse_toml(text: str, source: str) -> Mission:
@@ -137,13 +166,17 @@ def _parse_toml(text: str, source: str) -> Mission:
             yaw_deg=_number(item.get("yaw_deg", default_yaw), source, f"{where}.yaw_deg"),
             hold_s=_number(item.get("hold_s", 0.0), source, f"{where}.hold_s"),
             speed_mps=_number(item.get("speed_mps", default_speed), source, f"{where}.speed_mps"),
+            acceptance_m=_number(item.get("acceptance_m", math.inf), source,
+                                 f"{where}.acceptance_m", allow_inf=True),
         ))
     return _validated(Mission(name=name, waypoints=tuple(waypoints), source=source))
 
 
-def _number(value: object, source: str, field: str) -> float:
+def _number(value: object, source: str, field: str, allow_inf: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise MissionError(f"mission {source}: {field}: expected a number, got {value!r}")
+    if allow_inf and value == math.inf:
+        return math.inf
     if not math.isfinite(value):
         raise MissionError(f"mission {source}: {field}: must be finite, got {value!r}")
     return float(value)
@@ -166,6 +199,9 @@ def _validated(mission: Mission) -> Mission:
         values = (*wp.pos_ned_m, wp.yaw_deg, wp.hold_s, wp.speed_mps)
         if not all(math.isfinite(v) for v in values):
             raise MissionError(f"{where}: every number must be finite, got {values!r}")
+        if not (wp.acceptance_m == math.inf or 0.05 <= wp.acceptance_m <= 200.0):
+            raise MissionError(f"{where}.acceptance_m: must be within 0.05..200 m (PX4's "
+                               f"NAV_ACC_RAD range), got {wp.acceptance_m:g}")
         north, east, down = wp.pos_ned_m
         if max(abs(north), abs(east)) > MAX_HORIZONTAL_M:
             raise MissionError(f"{where}.pos_ned_m: ({north:g}, {east:g}) m is more than "
@@ -190,130 +226,191 @@ def _validated(mission: Mission) -> Mission:
 
 # --- QGroundControl .plan -------------------------------------------------------------------
 
-_MAV_CMD_NAV_WAYPOINT = 16
-_MAV_CMD_NAV_LAND = 21
-_MAV_CMD_NAV_TAKEOFF = 22
-_MAV_FRAME_GLOBAL = 0                 # altitude AMSL
-_MAV_FRAME_GLOBAL_RELATIVE_ALT = 3    # altitude above home
-_MAV_FRAME_GLOBAL_INT = 5
-_MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-_EARTH_RADIUS_M = 6371000.0           # PX4's CONSTANTS_RADIUS_OF_EARTH
-
-
-def ned_from_global(lat_deg: float, lon_deg: float, ref_lat_deg: float,
-                    ref_lon_deg: float) -> tuple[float, float]:
-    """(north_m, east_m) of a point relative to a reference, by the azimuthal equidistant
-    projection PX4 uses for its local frame (`MapProjection::project`)."""
-    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
-    lat0, lon0 = math.radians(ref_lat_deg), math.radians(ref_lon_deg)
-    cos_d_lon = math.cos(lon - lon0)
-    arg = math.sin(lat0) * math.sin(lat) + math.cos(lat0) * math.cos(lat) * cos_d_lon
-    arg = min(max(arg, -1.0), 1.0)
-    c = math.acos(arg)
-    k = c / math.sin(c) if abs(c) > 1e-12 else 1.0
-    north = k * (math.cos(lat0) * math.sin(lat) - math.sin(lat0) * math.cos(lat) * cos_d_lon)
-    east = k * math.cos(lat) * math.sin(lon - lon0)
-    return north * _EARTH_RADIUS_M, east * _EARTH_RADIUS_M
+PX4_CRUISE_SPEED_MPS = 5.0
+"""MPC_XY_CRUISE: a plan's speed when it gives no hoverSpeed, m/s."""
+PX4_ACCEPTANCE_M = 10.0
+"""NAV_ACC_RAD: a waypoint's acceptance radius when its item gives none, m."""
+PX4_ALT_ACCEPTANCE_M = 0.8
+"""NAV_MC_ALT_RAD: vertical acceptance of a waypoint, m."""
 
 
 def _parse_plan(text: str, source: str) -> Mission:
     try:
-        doc = parse_json(text)
-    except InputFileError as e:
+        plan = parse_plan(parse_json(text))
+        return _validated(_plan_mission(plan, source))
+    except (InputFileError, PlanError) as e:
         raise MissionError(f"mission {source}: {e}") from None
-    if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
-        raise MissionError(f"mission {source}: not a QGroundControl plan (fileType != 'Plan')")
-    mission = doc.get("mission")
-    if not isinstance(mission, dict):
-        raise MissionError(f"mission {source}: missing 'mission' object")
-    home = mission.get("plannedHomePosition")
-    if not (isinstance(home, list) and len(home) == 3):
-        raise MissionError(f"mission {source}: mission.plannedHomePosition: expected "
-                           "[lat_deg, lon_deg, alt_m]")
-    home_lat_lon_alt = _lat_lon_alt(home, f"mission {source}: mission.plannedHomePosition")
-    speed = mission.get("hoverSpeed", 0.0)
-    speed = _number(speed, source, "mission.hoverSpeed") if speed is not None else 0.0
-    items = mission.get("items")
-    if not isinstance(items, list):
-        raise MissionError(f"mission {source}: mission.items: expected a list")
+
+
+def _plan_mission(plan: Plan, source: str) -> Mission:
+    """The waypoints PX4 would fly for the plan's items, NED m from the planned home."""
+    cruise = plan.hover_speed_mps or PX4_CRUISE_SPEED_MPS
+    speed, yaw = cruise, 0.0
     waypoints: list[Waypoint] = []
-    yaw_deg = 0.0
-    for i, item in enumerate(items):
-        where = f"mission {source}: mission.items[{i}]"
-        if not isinstance(item, dict) or item.get("type") != "SimpleItem":
-            kind = item.get("type") if isinstance(item, dict) else type(item).__name__
-            raise MissionError(f"{where}: only simple items are supported, got {kind!r}")
-        if item.get("command") == _MAV_CMD_NAV_LAND:
-            if i + 1 < len(items):   # they would be dropped without a word
-                raise MissionError(f"mission {source}: mission.items[{i + 1}:]: items after "
-                                   f"NAV_LAND (items[{i}]) are never flown; remove them")
-            break   # the companion lands by itself after the last waypoint
-        waypoint = _plan_waypoint(item, where, home_lat_lon_alt, yaw_deg,
-                                  speed if waypoints else 0.0)
-        yaw_deg = waypoint.yaw_deg
-        waypoints.append(waypoint)
+    notes: list[str] = []
+    last_item: PlanItem | None = None
+    for item in plan.items:
+        where = f"mission.items[{item.index}]"
+        if last_item is not None:
+            raise PlanError(f"{where}: items after {last_item.name} (items[{last_item.index}]) "
+                            "are never flown; remove them")
+        if item.command == DO_CHANGE_SPEED:
+            speed = item.speed_mps or cruise
+            notes.append(f"{where}: DO_CHANGE_SPEED: {speed:g} m/s from here on")
+            continue
+        if item.command == NAV_TAKEOFF and waypoints:
+            raise PlanError(f"{where}: NAV_TAKEOFF must come before any waypoint")
+        if item.command != NAV_TAKEOFF and not waypoints:
+            if item.north_east_m is None or item.command in (NAV_LAND, NAV_RETURN_TO_LAUNCH):
+                raise PlanError(f"{where}: {item.name} as the first item: the plan needs a "
+                                "takeoff or a waypoint first")
+        yaw = item.yaw_deg if item.yaw_deg is not None else yaw
+        here = waypoints[-1].pos_ned_m if waypoints else (0.0, 0.0, 0.0)
+        if item.command == NAV_RETURN_TO_LAUNCH:
+            last_item = item
+            north, east = _nearest_return_point(plan, here)
+            waypoints.append(Waypoint((north, east, here[2]), yaw, 0.0, speed,
+                                      acceptance_m=PX4_ACCEPTANCE_M, kind="rtl"))
+            continue
+        if item.command == NAV_LAND:
+            last_item = item
+            north, east = item.north_east_m or here[:2]
+            if math.dist((north, east), here[:2]) > 0.1:   # fly there first, then land
+                waypoints.append(Waypoint((north, east, here[2]), yaw, 0.0, speed,
+                                          acceptance_m=PX4_ACCEPTANCE_M, kind="land"))
+            continue
+        north, east = item.north_east_m or (here[:2] if waypoints else (0.0, 0.0))
+        assert item.height_m is not None
+        kind = "takeoff" if item.command == NAV_TAKEOFF else (
+            "loiter" if item.command == NAV_LOITER_TIME else "waypoint")
+        waypoints.append(Waypoint(
+            (north, east, -item.height_m), yaw, item.hold_s, speed if waypoints else 0.0,
+            acceptance_m=item.acceptance_m or PX4_ACCEPTANCE_M, kind=kind, amsl=item.amsl))
     if not waypoints:
-        raise MissionError(f"mission {source}: no waypoint items")
-    name = Path(source).stem
-    return _validated(Mission(name=name, waypoints=tuple(waypoints), source=source))
+        raise PlanError("no waypoint items")
+    mission = Mission(name=Path(source).stem, waypoints=tuple(waypoints), source=source,
+                      fence=plan.fence, planned_home=plan.home, notes=tuple(notes),
+                      transit_speed_mps=cruise,
+                      rally_ned_m=plan.rally_m)
+    breach = fence_breach(mission)
+    if breach is not None:
+        raise PlanError(breach)
+    return mission
 
 
-def _plan_waypoint(item: dict, where: str, home: tuple[float, float, float],
-                   yaw_deg: float, speed_mps: float) -> Waypoint:
-    """A NAV_WAYPOINT or NAV_TAKEOFF item as a waypoint, NED m from `home` (lat_deg, lon_deg,
-    alt_m AMSL); a null yaw keeps `yaw_deg`, the previous heading."""
-    home_lat, home_lon, home_alt = home
-    command, frame, params = item.get("command"), item.get("frame"), item.get("params")
-    if command not in (_MAV_CMD_NAV_WAYPOINT, _MAV_CMD_NAV_TAKEOFF):
-        raise MissionError(f"{where}: command {command} is not supported (only "
-                           "MAV_CMD_NAV_WAYPOINT 16, NAV_TAKEOFF 22 and NAV_LAND 21)")
-    if not isinstance(params, list) or len(params) != 7:
-        raise MissionError(f"{where}.params: expected 7 values")
-    hold_s, _, _, yaw, lat, lon, alt = params
-    if command == _MAV_CMD_NAV_TAKEOFF:
-        hold_s = 0.0   # NAV_TAKEOFF's param1 is a pitch, not a hold time
-    if alt is None:
-        raise MissionError(f"{where}.params[6]: altitude missing")
-    alt = _plan_number(alt, f"{where}.params[6]")
-    hold_s = 0.0 if hold_s is None else _plan_number(hold_s, f"{where}.params[0]")
-    if yaw is not None:
-        yaw = _plan_number(yaw, f"{where}.params[3]")
-    if frame in (_MAV_FRAME_GLOBAL_RELATIVE_ALT, _MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-        down = -float(alt)
-    elif frame in (_MAV_FRAME_GLOBAL, _MAV_FRAME_GLOBAL_INT):
-        down = -(float(alt) - home_alt)
-    else:
-        raise MissionError(f"{where}.frame: {frame} is not supported (use relative "
-                           "altitude 3 or AMSL 0)")
-    if command == _MAV_CMD_NAV_TAKEOFF and not (isinstance(lat, (int, float))
-                                                and isinstance(lon, (int, float))
-                                                and (lat != 0 or lon != 0)):
-        lat, lon = home_lat, home_lon
-    if lat is None or lon is None:
-        raise MissionError(f"{where}.params[4:6]: latitude/longitude missing")
-    lat, lon, _ = _lat_lon_alt([lat, lon, 0.0], f"{where}.params[4:6]")
-    north, east = ned_from_global(lat, lon, home_lat, home_lon)
-    if yaw is not None:
-        yaw_deg = yaw
-    return Waypoint(pos_ned_m=(north, east, down), yaw_deg=yaw_deg, hold_s=hold_s,
-                    speed_mps=speed_mps)
+def _nearest_return_point(plan: Plan, here: tuple[float, float, float]) -> tuple[float, float]:
+    """PX4's RTL destination (RTL_TYPE 0): home or the rally point nearest to ``here``."""
+    candidates = [(0.0, 0.0)] + [(n, e) for n, e, _ in plan.rally_m]
+    return min(candidates, key=lambda p: math.dist(p, here[:2]))
 
 
-def _plan_number(value: object, where: str) -> float:
-    """A finite number from a plan; MissionError otherwise (never silently 0)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise MissionError(f"{where}: expected a finite number, got {value!r}")
-    return float(value)
+def flight_path(mission: Mission) -> list[tuple[float, float, float]]:
+    """The corners of the path flown, NED m from the takeoff point: takeoff, straight up to the
+    start's height, the start, every waypoint."""
+    start = mission.start.pos_ned_m
+    return [(0.0, 0.0, 0.0), (0.0, 0.0, start[2])] + [wp.pos_ned_m for wp in mission.waypoints]
 
 
-def _lat_lon_alt(values: list, where: str) -> tuple[float, float, float]:
-    """(lat deg, lon deg, alt m), finite and in range; MissionError otherwise."""
-    lat, lon, alt = (_plan_number(v, where) for v in values)
-    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-        raise MissionError(f"{where}: latitude {lat:g} / longitude {lon:g} out of range")
-    if abs(alt) > 100_000.0:
-        raise MissionError(f"{where}: altitude {alt:g} m is not an altitude")
-    return lat, lon, alt
+def fence_breach(mission: Mission) -> str | None:
+    """Where the mission leaves its own geofence (the plan's polygons and circles), or None:
+    every leg of :func:`flight_path` and every rally point is checked."""
+    if not mission.fence.zones:
+        return None
+    path = flight_path(mission)
+    for i, (a, b) in enumerate(zip(path, path[1:])):
+        why = mission.fence.leg_breach(a[:2], b[:2])
+        if why is not None:
+            what = ("the climb" if i == 0 else "the move to the start" if i == 1
+                    else f"the leg to waypoints[{i - 1}]")
+            return (f"geofence: {what} ({b[0]:.1f}, {b[1]:.1f}) m {why} of the plan's fence "
+                    "(PX4 refuses such a mission at upload)")
+    for k, (n, e, _) in enumerate(mission.rally_ned_m):
+        if not mission.fence.contains((n, e)):
+            return f"geofence: rally point {k} ({n:.1f}, {e:.1f}) m is outside the plan's fence"
+    return None
+
+
+def box_breach(mission: Mission, box: "BoxLike") -> str | None:
+    """Where the mission's path leaves the configured geofence box (relative to the takeoff
+    point), or None. The box is convex: its corners suffice."""
+    for i, point in enumerate(flight_path(mission)):
+        if not box.contains(point):
+            what = "the top of the climb" if i == 1 else f"waypoints[{i - 2}]" if i > 1 \
+                else "the takeoff point"
+            n, e, d = point
+            return (f"mission {mission.source}: {what} at NED ({n:.1f}, {e:.1f}, {d:.1f}) m "
+                    "is outside the configured geofence box ([geofence] in the config); "
+                    "refusing the mission before arming")
+    return None
+
+
+class BoxLike(Protocol):
+    def contains(self, rel_ned_m: Sequence[float]) -> bool: ...
+
+
+HOME_WARN_M = 5.0
+"""The vehicle this far from a plan's plannedHomePosition: fly the plan where it was planned,
+with a warning, m."""
+HOME_REFUSE_M = 50.0
+"""... this far: refuse it unless re-anchored (``--reanchor``), m."""
+
+
+@dataclass(frozen=True)
+class Anchoring:
+    mission: Mission
+    """Waypoints and fence relative to the takeoff point."""
+    offset_m: float
+    """Horizontal distance from the planned home to the takeoff point, m."""
+    warning: str | None
+
+
+def anchor_plan(mission: Mission, takeoff_lat_deg: float, takeoff_lon_deg: float,
+                takeoff_amsl_m: float, *, reanchor: bool = False) -> Anchoring:
+    """A plan's mission moved to the takeoff point, so it flies where it was planned: the
+    waypoints (planned relative to plannedHomePosition) shifted by the takeoff point's offset,
+    AMSL altitudes re-referenced to the takeoff altitude. With ``reanchor``, the plan is flown
+    relative to the takeoff point instead (the planned home taken as where the vehicle is).
+    MissionError if the vehicle is farther than HOME_REFUSE_M from the planned home and
+    ``reanchor`` is off. A mission that is not a plan is returned as it is."""
+    home = mission.planned_home
+    if home is None:
+        return Anchoring(mission, 0.0, None)
+    north, east = ned_from_global(takeoff_lat_deg, takeoff_lon_deg, home[0], home[1])
+    offset = math.hypot(north, east)
+    if reanchor:
+        note = (f"plan re-anchored: flown relative to the takeoff point, {offset:.1f} m from "
+                "its plannedHomePosition") if offset > HOME_WARN_M else None
+        return Anchoring(mission, offset, note)
+    if offset > HOME_REFUSE_M:
+        raise MissionError(
+            f"mission {mission.source}: the vehicle is {offset:.0f} m from the plan's "
+            f"plannedHomePosition (more than {HOME_REFUSE_M:g} m): its waypoints would be flown "
+            "from here; fly it with --reanchor to fly the plan relative to the takeoff point")
+    d_alt = takeoff_amsl_m - home[2]
+    moved = tuple(replace(wp, pos_ned_m=(wp.pos_ned_m[0] - north, wp.pos_ned_m[1] - east,
+                                         wp.pos_ned_m[2] + (d_alt if wp.amsl else 0.0)))
+                  for wp in mission.waypoints)
+    anchored = replace(mission, waypoints=moved, fence=mission.fence.shifted(-north, -east),
+                       rally_ned_m=tuple((n - north, e - east, d) for n, e, d in
+                                         mission.rally_ned_m))
+    warning = (f"the vehicle is {offset:.1f} m from the plan's plannedHomePosition: flying the "
+               "plan where it was planned") if offset > HOME_WARN_M else None
+    return Anchoring(_validated(anchored), offset, warning)
+
+
+def clamp_speeds(mission: Mission, max_speed_mps: float) -> tuple[Mission, list[str]]:
+    """The mission with every leg's speed at most ``max_speed_mps`` (the controller's limit),
+    and a warning per leg that was faster."""
+    warnings = []
+    waypoints = []
+    for i, wp in enumerate(mission.waypoints):
+        if wp.speed_mps > max_speed_mps:
+            warnings.append(f"waypoints[{i}]: speed {wp.speed_mps:g} m/s clamped to the "
+                            f"vehicle's {max_speed_mps:g} m/s")
+            wp = replace(wp, speed_mps=max_speed_mps)
+        waypoints.append(wp)
+    transit = min(mission.transit_speed_mps, max_speed_mps)
+    return replace(mission, waypoints=tuple(waypoints), transit_speed_mps=transit), warnings
 
 
 # --- reference trajectory -------------------------------------------------------------------
@@ -387,6 +484,12 @@ class MissionReference:
         i = int(self._segment(np.array([_on_time_grid(t_s)]))[0])
         return ReferenceSample(x_ref, math.radians(self.mission.waypoints[i].yaw_deg), i)
 
+    def gates(self) -> list[tuple[float, int]]:
+        """(mission time the reference arrives, waypoint index) of every waypoint reached by
+        arrival (a finite acceptance radius), in time order."""
+        return [(float(self._t_arrive[i]), i) for i, wp in enumerate(self.mission.waypoints)
+                if math.isfinite(wp.acceptance_m)]
+
     def finished(self, t_s: float) -> bool:
         """True once mission time ``t_s`` has reached the end (compared as :meth:`sample` does)."""
         return _on_time_grid(t_s) >= self.duration_s
@@ -416,6 +519,25 @@ def stage_means(states: Callable[[np.ndarray], np.ndarray], t_s: float, ts_s: fl
     now = states(np.array([t_s]))
     means = states(times.ravel()).reshape(steps - 1, STAGE_SAMPLES, now.shape[1]).mean(axis=1)
     return np.vstack([now, means])
+
+
+def path_reference(points: Sequence[np.ndarray], speeds_mps: Sequence[float],
+                   t_s: float) -> np.ndarray:
+    """(6,) reference along the polyline ``points`` (NED, m), leg k flown at ``speeds_mps[k]``,
+    at time t_s after it set off (clamped at the end)."""
+    for k, speed in enumerate(speeds_mps):
+        a, b = np.asarray(points[k], float), np.asarray(points[k + 1], float)
+        leg_s = float(np.linalg.norm(b - a)) / speed if speed > 0.0 else 0.0
+        if t_s < leg_s or k == len(speeds_mps) - 1:
+            return ramp_reference(a, b, speed, t_s)
+        t_s -= leg_s
+    return np.concatenate([np.asarray(points[-1], float), np.zeros(3)])
+
+
+def path_duration_s(points: Sequence[np.ndarray], speeds_mps: Sequence[float]) -> float:
+    """Time :func:`path_reference` takes to reach the end, s."""
+    return sum(float(np.linalg.norm(np.asarray(b, float) - np.asarray(a, float))) / v
+               for a, b, v in zip(points, points[1:], speeds_mps) if v > 0.0)
 
 
 def ramp_reference(from_ned_m: np.ndarray, to_ned_m: np.ndarray, speed_mps: float,

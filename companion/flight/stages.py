@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.flight.config import AppConfig
-from companion.flight.mission import Mission, MissionReference, ramp_reference
+from companion.flight.mission import (PX4_ALT_ACCEPTANCE_M, Mission, MissionReference,
+                                      path_duration_s, path_reference, ramp_reference)
 
 CONTROLLING_STAGES = ("warmup", "engage", "climb", "mission", "descend")
 """Stages in which the companion streams setpoints."""
@@ -28,6 +29,9 @@ OFFBOARD_STAGES = ("climb", "mission", "descend")
 """Stages flown in OFFBOARD: a mode change by someone else, or the geofence, ends them."""
 OFFBOARD_CONFIRM_S = 7.0
 """How long engage waits for the vehicle to report OFFBOARD, s."""
+STILL_START_MAX_M = 1.0
+"""A vehicle that has stopped short of the start (a steady offset in wind) starts the mission
+only if it is this close, m."""
 
 
 @dataclass(frozen=True)
@@ -124,6 +128,11 @@ class StageMachine:
         self.mission_completed = False
         self.offboard_confirmed = False
         self.mission_t0 = 0.0
+        self.mission_paused_s = 0.0
+        """Mission time lost waiting at gates for the vehicle to arrive, s."""
+        self._gates = mission_ref.gates()
+        self._next_gate = 0
+        self._gate_wait_since: float | None = None
         self.climb_from = self.origin.copy()
         self.descend_from = self.origin.copy()
         self.settled_since: float | None = None
@@ -149,6 +158,23 @@ class StageMachine:
         return np.array([self.descend_from[0], self.descend_from[1],
                          self.origin[2] - self.flight_cfg.land_handover_height_m])
 
+    def climb_path(self) -> tuple[list[np.ndarray], list[float]]:
+        """The climb as PX4 takes off: straight up to the start's height, then across to the
+        start; (corners NED m, speed per leg m/s)."""
+        fc = self.flight_cfg
+        start = self.start_ned_m
+        top = np.array([self.climb_from[0], self.climb_from[1], start[2]])
+        across = self.mission.transit_speed_mps or fc.takeoff_speed_mps
+        return [self.climb_from, top, start], [fc.takeoff_speed_mps, across]
+
+    def mission_time(self, t_s: float) -> float:
+        """Mission time at flight time ``t_s``: less the time waited at gates, and held at the
+        next gate until the vehicle has arrived there, s."""
+        mt = t_s - self.mission_t0 - self.mission_paused_s
+        if self._next_gate < len(self._gates):
+            mt = min(mt, self._gates[self._next_gate][0])
+        return mt
+
     def reference(self, t_s: float) -> tuple[np.ndarray, float, int]:
         """The stage's reference at flight time ``t_s``: (6,) NED position and velocity, yaw
         (rad) and waypoint index; NaN where the companion does not fly the vehicle."""
@@ -156,10 +182,10 @@ class StageMachine:
         if self.stage in ("warmup", "engage"):
             return np.concatenate([self.origin, np.zeros(3)]), self.yaw_at_arming_rad, 0
         if self.stage == "climb":
-            return ramp_reference(self.climb_from, self.start_ned_m, fc.takeoff_speed_mps,
-                                  t_s - self.stage_t0), math.radians(mission.start.yaw_deg), 0
+            return path_reference(*self.climb_path(), t_s - self.stage_t0), \
+                math.radians(mission.start.yaw_deg), 0
         if self.stage == "mission":
-            s = self.mission_ref.sample(t_s - self.mission_t0)
+            s = self.mission_ref.sample(self.mission_time(t_s))
             return s.x_ref, s.yaw_rad, s.waypoint_index
         last = len(mission.waypoints) - 1
         end_yaw = math.radians(mission.waypoints[-1].yaw_deg)
@@ -171,7 +197,7 @@ class StageMachine:
     def horizon(self, t_s: float, ts_s: float, rows: int) -> np.ndarray:
         """(rows, 6) reference states at ``t_s + k ts_s``: the controller's preview."""
         if self.stage == "mission":
-            return self.mission_ref.horizon(t_s - self.mission_t0, ts_s, rows)
+            return self.mission_ref.horizon(self.mission_time(t_s), ts_s, rows)
         return np.stack([self.reference(t_s + k * ts_s)[0] for k in range(rows)])
 
     def set_stage(self, stage: str, phase: str | None, t_s: float) -> None:
@@ -236,8 +262,10 @@ class StageMachine:
             self.set_stage("yielded", "abort", t)
         elif self.stage in OFFBOARD_STAGES:
             rel = np.asarray(obs.pos_ned_m) - self.origin
-            if not self.geofence.contains(rel):
-                self._emit(Event(f"geofence: left the box at NED {rel.round(2).tolist()} m "
+            fence = "box" if not self.geofence.contains(rel) else \
+                "plan's fence" if not self.mission.fence.contains((rel[0], rel[1])) else None
+            if fence is not None:
+                self._emit(Event(f"geofence: left the {fence} at NED {rel.round(2).tolist()} m "
                                  "(relative to takeoff)"))
                 self.outcome = "aborted: geofence breach"
                 self._abort_to("hold", obs)
@@ -304,8 +332,9 @@ class StageMachine:
         # climb reference has arrived and the vehicle has stopped moving.
         start = self.start_ned_m
         offset = float(np.linalg.norm(np.asarray(obs.pos_ned_m) - start))
-        climb_s = float(np.linalg.norm(start - self.climb_from)) / fc.takeoff_speed_mps
-        still = stage_t > climb_s and float(np.linalg.norm(obs.vel_ned_mps)) < 0.15
+        climb_s = path_duration_s(*self.climb_path())
+        still = (stage_t > climb_s and float(np.linalg.norm(obs.vel_ned_mps)) < 0.15
+                 and offset < STILL_START_MAX_M)
         if offset < fc.start_tolerance_m or still:
             self.settled_since = self.settled_since if self.settled_since is not None else t
             if t - self.settled_since >= fc.start_settle_s:
@@ -316,13 +345,49 @@ class StageMachine:
                 self.set_stage("mission", "mission", t)
         else:
             self.settled_since = None
-        if self.stage == "climb" and stage_t > fc.start_timeout_s:
+        if self.stage == "climb" and stage_t > climb_s + fc.start_timeout_s:
             self.outcome = "aborted: mission start not reached"
-            self._emit(Event(f"{self.outcome} within {fc.start_timeout_s:g} s"))
+            self._emit(Event(f"{self.outcome} within {fc.start_timeout_s:g} s of the climb's "
+                             f"{climb_s:.1f} s"))
             self._enter_hold(t)
 
+    def _arrived(self, obs: Observation, index: int) -> bool:
+        """Within waypoint ``index``'s acceptance radius and PX4's vertical acceptance."""
+        wp = self.mission.waypoints[index]
+        offset = np.asarray(obs.pos_ned_m) - self.origin - np.asarray(wp.pos_ned_m)
+        return (math.hypot(offset[0], offset[1]) <= wp.acceptance_m
+                and abs(offset[2]) <= PX4_ALT_ACCEPTANCE_M)
+
+    def _pass_gates(self, obs: Observation) -> None:
+        """Open the gates the reference has reached once the vehicle is there; time waited
+        at a gate is taken out of mission time."""
+        t = obs.t_s
+        raw = t - self.mission_t0 - self.mission_paused_s
+        while self._next_gate < len(self._gates) and raw >= self._gates[self._next_gate][0]:
+            gate_t, index = self._gates[self._next_gate]
+            if not self._arrived(obs, index):
+                if self._gate_wait_since is None:
+                    self._gate_wait_since = t
+                    self._emit(Event(f"waiting for the vehicle at waypoints[{index}] "
+                                     f"({self.mission.waypoints[index].kind})"))
+                elif t - self._gate_wait_since > self.flight_cfg.start_timeout_s:
+                    self.outcome = f"aborted: waypoints[{index}] not reached"
+                    self._emit(Event(f"{self.outcome} within "
+                                     f"{self.flight_cfg.start_timeout_s:g} s"))
+                    self._enter_hold(t)
+                return
+            if self._gate_wait_since is not None:
+                self._emit(Event(f"waypoints[{index}] reached after waiting "
+                                 f"{t - self._gate_wait_since:.1f} s"))
+                self.mission_paused_s += raw - gate_t
+                raw = gate_t
+                self._gate_wait_since = None
+            self._next_gate += 1
+
     def _from_mission(self, obs: Observation, stage_t: float) -> None:
-        if self.mission_ref.finished(obs.t_s - self.mission_t0):
+        self._pass_gates(obs)
+        if self.stage == "mission" and self._next_gate == len(self._gates) \
+                and self.mission_ref.finished(self.mission_time(obs.t_s)):
             self.mission_completed = True
             self._emit(Event("mission complete, descending"))
             self.descend_from = self.mission_ref.sample(self.mission_ref.duration_s).x_ref[:3]

@@ -93,6 +93,10 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", type=Path, metavar="FILE",
                    help="vehicle TOML from `companion identify`: its [model] latency_s and "
                         "attitude_time_constant_s are set over the tuning")
+    p.add_argument("--reanchor", action="store_true",
+                   help="fly a .plan relative to the takeoff point, wherever that is (default: "
+                        "where it was planned; refused more than 50 m from its "
+                        "plannedHomePosition)")
     out = p.add_mutually_exclusive_group()
     out.add_argument("--quiet", action="store_true", help="no live output")
     out.add_argument("--json", action="store_true", help="one JSON status line per second")
@@ -109,14 +113,16 @@ def build_options(args: argparse.Namespace, connect_url: str | None, log_path: P
     from companion.flight.config import load_config, with_overrides
     from companion.flight.runner import FlightOptions
     from companion.flight.mission import load_mission
+    from companion.flight.mission_check import prepare_mission
 
     config = with_vehicle_file(load_config(args.config), getattr(args, "vehicle", None))
     config = with_overrides(config, controller=args.controller,
                             horizon_steps=args.horizon, rate_hz=args.rate_hz,
                             connect_url=connect_url, clock=args.clock,
                             abort_action=args.abort_action)
-    mission = load_mission(args.mission)
+    mission = prepare_mission(load_mission(args.mission), config)
     return FlightOptions(connect_url=config.link.connect_url, mission=mission,
+                         reanchor=args.reanchor,
                          controller=config.controller, tuning=config.tuning,
                          log_path=log_path, clock=config.flight.clock, force=args.force,
                          config=config, comments=comments)
@@ -205,10 +211,18 @@ def fly_main(argv: Sequence[str]) -> int:
         "thrust setpoints over MAVSDK), land and disarm."))
     p.add_argument("--connect", help="MAVSDK URL (default from config: udpin://127.0.0.1:14540, "
                                      "PX4 SITL's offboard link; serial:///dev/ttyACM0:57600)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the vehicle is `sitl-plant --lockstep`: step it, the same flight at any "
+                        "machine load (not for PX4; docs/companion.md#lockstep)")
     add_flight_arguments(p)
     args = p.parse_args(argv)
     try:
         options = build_options(args, args.connect, args.log or default_log_path())
+        if args.lockstep:
+            if options.clock != "vehicle":
+                raise ConfigError("--lockstep: runs on the vehicle's clock, not --clock wall")
+            import dataclasses
+            options = dataclasses.replace(options, lockstep=True)
     except (ConfigError, MissionError) as e:
         print(f"companion fly: {e}", file=sys.stderr)
         return 2

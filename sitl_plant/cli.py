@@ -63,7 +63,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--instance", type=int, default=0, metavar="I",
                    help="PX4 SITL instance: system id I+1, ports offset by I (default 0)")
     p.add_argument("--speed-factor", type=float, default=1.0, metavar="K",
-                   help="simulated seconds per wall second, like PX4_SIM_SPEED_FACTOR (default 1)")
+                   help="simulated seconds per wall second, like PX4_SIM_SPEED_FACTOR (default 1); "
+                        "0 = as fast as the CPU allows, with --lockstep only")
+    p.add_argument("--lockstep", action="store_true",
+                   help="simulated time advances only when the client's step for the tick has "
+                        "arrived (NAMED_VALUE_INT LOCKSTEP stamps; docs/plant-server.md#lockstep); "
+                        "the same flight at any machine load")
+    p.add_argument("--lockstep-timeout-s", type=float, default=None, metavar="S",
+                   help="with --lockstep: wall seconds to wait for a step before running free "
+                        "(counted and logged as a lockstep timeout; default 2)")
     p.add_argument("--scenario", default="calm", metavar="NAME|FILE",
                    help="wind scenario: a bundled name (calm, breeze, paper-constant, paper-gust, "
                         "paper-gaussian, dryden-light, dryden-moderate) or a TOML file (default calm)")
@@ -114,7 +122,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _options(args: argparse.Namespace):
-    from sitl_plant.server import ServerOptions
+    from sitl_plant.server import DEFAULT_LOCKSTEP_TIMEOUT_S, ServerOptions
+    if args.lockstep_timeout_s is not None and not args.lockstep:
+        raise ValueError("--lockstep-timeout-s: only with --lockstep")
+    timeout = (DEFAULT_LOCKSTEP_TIMEOUT_S if args.lockstep_timeout_s is None
+               else args.lockstep_timeout_s)
     return ServerOptions(
         instance=args.instance, speed_factor=args.speed_factor, scenario=args.scenario,
         vehicle=args.vehicle, home=args.home, seed=args.seed, log_path=args.log,
@@ -126,7 +138,8 @@ def _options(args: argparse.Namespace):
         impairment=ImpairmentConfig(loss_pct=args.loss_pct, latency_ms=args.latency_ms,
                                     jitter_ms=args.jitter_ms, duplicate_pct=args.duplicate_pct),
         physics_rate_hz=args.physics_rate_hz, tlog_path=args.tlog, log_max_mb=args.log_max_mb,
-        signing_key_file=args.signing_key_file)
+        signing_key_file=args.signing_key_file, lockstep=args.lockstep,
+        lockstep_timeout_s=timeout)
 
 
 async def _serve_until_signal(options) -> int:

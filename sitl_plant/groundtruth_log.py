@@ -1,14 +1,16 @@
 """The ground-truth CSV log: true state, wind, tracked setpoint, mode, per physics step.
 
-``#`` comment lines (``key: value``: units, frames, scenario, seed, ...), one header row, then
-one row per physics step (or every k-th with ``log_rate_hz``); the columns are listed in
-docs/plant-server.md#ground-truth-log. The writer only formats and writes; the server decides
-when to flush (at least once a second) and closes it on exit.
+A plain CSV (PlotJuggler, pandas and spreadsheets read it without options): one header row,
+then one row per physics step (or every k-th with ``log_rate_hz``); the columns are listed in
+docs/plant-server.md#ground-truth-log. The metadata (``key: value`` lines: format, scenario,
+seed, ..., units) goes to the sidecar ``<log>.meta.txt`` (:func:`meta_path`). The writer only
+formats and writes; the server decides when to flush (at least once a second) and closes both.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Iterable, TextIO
 
 from sitl_plant.rotation import euler_from_quat
@@ -22,7 +24,7 @@ COLUMNS = (
     "wind_vel_n_mps", "wind_vel_e_mps", "wind_vel_d_mps",
     "sp_roll_rad", "sp_pitch_rad", "sp_yaw_rad", "sp_thrust_norm",
     "rotor1_n", "rotor2_n", "rotor3_n", "rotor4_n",
-    "sp_rx_t_s", "sp_rx_count", "sp_rejected_count",
+    "sp_rx_t_s", "sp_rx_count", "sp_rejected_count", "lockstep_timeouts",
 )
 
 _UNITS = (
@@ -38,26 +40,34 @@ _UNITS = (
     "rotorN_n: rotor thrusts, N, PX4 quadx order (1 FR, 2 RL, 3 FL, 4 RR)",
     "sp_rx_t_s: sim time of the last accepted SET_ATTITUDE_TARGET, s (nan: none yet)",
     "sp_rx_count / sp_rejected_count: cumulative accepted / dropped setpoints",
+    "lockstep_timeouts: cumulative lockstep waits that ran out of wall time (0: held, or no lockstep)",
 )
 
-_ROW = ",".join(["%.6f", "%s", "%d", "%d", "%d"] + ["%.6f"] * 30 + ["%.6f", "%d", "%d"]) + "\n"
+_ROW = ",".join(["%.6f", "%s", "%d", "%d", "%d"] + ["%.6f"] * 31 + ["%d", "%d", "%d"]) + "\n"
+
+
+def meta_path(path: str | Path) -> Path:
+    """The sidecar of a log: ``truth.csv`` -> ``truth.meta.txt`` (metadata, ``key: value``)."""
+    p = Path(path)
+    return p.with_name(p.stem + ".meta.txt")
 
 
 class GroundTruthLog:
-    """Writes ground-truth rows to an open text file, decimated to ``log_rate_hz`` if given."""
+    """Writes ground-truth rows to an open text file, decimated to ``log_rate_hz`` if given;
+    ``meta`` and the units go to ``meta_out`` (the sidecar), if given."""
 
     def __init__(self, out: TextIO, *, meta: Iterable[tuple[str, str]] = (),
-                 physics_dt_s: float, log_rate_hz: float | None = None) -> None:
+                 meta_out: TextIO | None = None, physics_dt_s: float,
+                 log_rate_hz: float | None = None) -> None:
         if log_rate_hz is not None and not (math.isfinite(log_rate_hz) and log_rate_hz > 0):
             raise ValueError(f"--log-rate-hz: must be > 0, got {log_rate_hz!r}")
         self._out = out
         self._every = 1 if log_rate_hz is None else max(1, round(1.0 / (log_rate_hz * physics_dt_s)))
         self._count = 0
         self.rows_written = 0
-        for key, value in meta:
-            out.write(f"# {key}: {value}\n")
-        for line in _UNITS:
-            out.write(f"# {line}\n")
+        if meta_out is not None:
+            meta_out.writelines(f"{key}: {value}\n" for key, value in meta)
+            meta_out.writelines(f"{line}\n" for line in _UNITS)
         out.write(",".join(COLUMNS) + "\n")
 
     def write_batch(self, records: list, status) -> None:
@@ -69,6 +79,7 @@ class GroundTruthLog:
         rx_t = status.sp_rx_t_s
         rx_n = status.sp_rx_count
         rej_n = status.sp_rejected_count
+        timeouts = status.lockstep_timeouts
         lines = []
         for rec in records:
             self._count += 1
@@ -83,7 +94,7 @@ class GroundTruthLog:
                 p[0], p[1], p[2], v[0], v[1], v[2], roll, pitch, yaw, q[0], q[1], q[2], q[3],
                 w[0], w[1], w[2], f[0], f[1], f[2], a[0], a[1], a[2],
                 sp_roll, sp_pitch, sp_yaw, rec.sp_thrust_norm, r[0], r[1], r[2], r[3],
-                rx_t, rx_n, rej_n))
+                rx_t, rx_n, rej_n, timeouts))
         if lines:
             self._out.write("".join(lines))
             self.rows_written += len(lines)

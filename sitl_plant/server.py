@@ -11,6 +11,12 @@ Work per event is bounded: one event never advances the physics by more than
 ``MAX_STEPS_PER_EVENT`` steps. When the machine cannot keep up with ``--speed-factor`` the
 simulated clock slips (runs slower than asked, counted as "clock slips") instead of piling up
 steps, so memory stays flat and SIGINT/SIGTERM are served at once.
+
+With ``--lockstep`` (docs/plant-server.md#lockstep) the session's lockstep state decides how far
+time may run: the server runs every deadline up to the client's next tick in order, each at its
+own time (at ``--speed-factor`` K paced by the clock, at 0 as fast as the CPU allows, in chunks
+of ``MAX_STEPS_PER_EVENT``), handles datagrams at the session's current time, and when no stamp
+comes within ``--lockstep-timeout-s`` of wall time it lets the session run free (counted).
 """
 
 from __future__ import annotations
@@ -26,13 +32,14 @@ from typing import Callable, TextIO
 
 import numpy as np
 
-from sitl_plant.groundtruth_log import GroundTruthLog
+from sitl_plant.groundtruth_log import GroundTruthLog, meta_path
 from sitl_plant.impairment import ImpairmentConfig, LinkImpairment
 from sitl_plant.params import (VEHICLE_PARAMS, coerce_param_text, parameter_specs,
                                parse_param_assignment)
 from sitl_plant.plant import MAX_PHYSICS_RATE_HZ, MIN_PHYSICS_RATE_HZ, Plant
 from sitl_plant.scenario import list_scenarios, load_scenario, wind_from_params
 from sitl_plant.session import PlantSession, SessionConfig
+from sitl_plant.session.lockstep import LockstepState
 from sitl_plant.session.signing import load_signing_key
 from sitl_plant.streams import LINK_GCS, LINK_OFFBOARD, LINKS
 from sitl_plant.telemetry import Home
@@ -43,7 +50,12 @@ LOG_FLUSH_PERIOD_S = 0.5  # wall seconds
 MAX_CATCH_UP_WALL_S = 0.05  # a timer this late (wall) or less still sends every missed slot
 MAX_STEPS_PER_EVENT = 2000  # physics steps one event may run (~0.1 s of CPU at most)
 SPEED_FACTOR_RANGE = (0.01, 1000.0)
+UNLIMITED_SPEED = 0.0
+"""``--speed-factor 0``: as fast as the CPU allows (lockstep only: the client paces it)."""
 DEFAULT_LOG_MAX_MB = 2048.0
+DEFAULT_LOCKSTEP_TIMEOUT_S = 2.0
+LOCKSTEP_TIMEOUT_RANGE_S = (0.05, 3600.0)
+ANNOUNCE_PERIOD_S = 0.5  # wall seconds between repeats while a lockstep plant stands still
 
 
 @dataclass(frozen=True)
@@ -53,7 +65,8 @@ class ServerOptions:
     instance: int = 0
     """PX4 SITL instance i: system id i+1, ports offset by i."""
     speed_factor: float = 1.0
-    """Simulated seconds per wall second (PX4_SIM_SPEED_FACTOR)."""
+    """Simulated seconds per wall second (PX4_SIM_SPEED_FACTOR); 0 = as fast as the CPU allows
+    (only with ``lockstep``)."""
     scenario: str = "calm"
     """Bundled scenario name or TOML file."""
     vehicle: str | None = None
@@ -88,12 +101,23 @@ class ServerOptions:
     """Each log (ground truth, tlog) stops at this size, MB."""
     signing_key_file: str | None = None
     """PX4's mavlink-signing-key.bin (or a bare 32-byte key); MAV_SIGN_CFG 1/2 requires it."""
+    lockstep: bool = False
+    """Simulated time advances only with the client's steps (docs/plant-server.md#lockstep)."""
+    lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S
+    """Wall seconds to wait for a step before running free (counted as a lockstep timeout)."""
 
     def __post_init__(self) -> None:
-        low, high = SPEED_FACTOR_RANGE
-        if not (math.isfinite(self.speed_factor) and low <= self.speed_factor <= high):
-            raise ValueError(f"--speed-factor: must be within {low:g}..{high:g}, "
-                             f"got {self.speed_factor!r}")
+        self._check_speed()
+        if self.lockstep:
+            low, high = LOCKSTEP_TIMEOUT_RANGE_S
+            if not (math.isfinite(self.lockstep_timeout_s)
+                    and low <= self.lockstep_timeout_s <= high):
+                raise ValueError(f"--lockstep-timeout-s: must be within {low:g}..{high:g}, "
+                                 f"got {self.lockstep_timeout_s!r}")
+            if self.impairment.active:
+                raise ValueError("--lockstep: cannot be combined with link impairment (its "
+                                 "delays are in simulated time, which stands still while the "
+                                 "plant waits for a step)")
         if not 0 <= self.instance <= 200:
             raise ValueError(f"--instance: must be within 0..200, got {self.instance!r}")
         if not (math.isfinite(self.physics_rate_hz)
@@ -108,6 +132,21 @@ class ServerOptions:
             raise ValueError(f"--log-max-mb: must be within (0, 1e6], got {self.log_max_mb!r}")
         if self.tlog_path is not None and self.tlog_path == self.log_path:
             raise ValueError("--tlog and --log: must be different files")
+
+    def _check_speed(self) -> None:
+        low, high = SPEED_FACTOR_RANGE
+        if self.speed_factor == UNLIMITED_SPEED:
+            if not self.lockstep:
+                raise ValueError("--speed-factor 0 (as fast as the CPU allows) needs --lockstep: "
+                                 "without it nothing would pace the simulation")
+        elif not (math.isfinite(self.speed_factor) and low <= self.speed_factor <= high):
+            raise ValueError(f"--speed-factor: must be 0 (with --lockstep) or within "
+                             f"{low:g}..{high:g}, got {self.speed_factor!r}")
+
+    @property
+    def free_speed(self) -> float:
+        """The speed factor of the clock when time runs free (1 for an unlimited lockstep)."""
+        return self.speed_factor if self.speed_factor > 0 else 1.0
 
     @property
     def ports(self) -> dict[str, tuple[int, int]]:
@@ -219,8 +258,9 @@ def build_session(options: ServerOptions, *, unix_time_at_boot_s: float = 0.0) -
         instance=options.instance, home=options.home,
         offboard_peer=(host, ports[LINK_OFFBOARD][1]), gcs_peer=(host, ports[LINK_GCS][1]),
         unix_time_at_boot_s=unix_time_at_boot_s, param_overrides=tuple(overrides),
-        max_catch_up_s=max(0.25, MAX_CATCH_UP_WALL_S * options.speed_factor),
-        signing_key=load_signing_key(options.signing_key_file) if options.signing_key_file else None)
+        max_catch_up_s=max(0.25, MAX_CATCH_UP_WALL_S * options.free_speed),
+        signing_key=load_signing_key(options.signing_key_file) if options.signing_key_file else None,
+        lockstep=options.lockstep)
     return PlantSession(plant, vehicle, config, scenario_names=names,
                         scenario_loader=load_scenario, wind_builder=wind_from_params)
 
@@ -240,7 +280,12 @@ class PlantServer:
         self._timer_sim_s = math.inf
         self._flush_handle: asyncio.TimerHandle | None = None
         self._log_file: TextIO | None = None
+        self._meta_file: TextIO | None = None
         self._log: GroundTruthLog | None = None
+        self._lockstep_watch: asyncio.TimerHandle | None = None
+        self._ls_last_state: LockstepState | None = None
+        self._lockstep_run: asyncio.Handle | None = None
+        self._announce_handle: asyncio.TimerHandle | None = None
         self._impair_in: dict[str, LinkImpairment] = {}
         self._impair_out: dict[str, LinkImpairment] = {}
         self.local_addresses: dict[str, tuple[str, int]] = {}
@@ -274,19 +319,23 @@ class PlantServer:
             self._open_log(self.options.log_path)
         if self.options.tlog_path:
             self._tlog = TlogWriter(Path(self.options.tlog_path).open("wb"), self._log_max_bytes)
-        self._clock = SimClock(loop, self.options.speed_factor)
+        self._clock = SimClock(loop, self.options.free_speed)
         self.wall_start_s = loop.time()
         self._on_timer()
         self._flush_handle = loop.call_later(LOG_FLUSH_PERIOD_S, self._periodic_flush)
+        if self.session.lockstep is not None:
+            self._announce()
 
     def ready_line(self) -> str:
         """The one line printed on stdout once the sockets are bound (``sitl-plant ready ...``)."""
         def pair(link: str) -> str:
             host, port = self.local_addresses[link]
             return f"{host}:{port}->{self.session.link_peer(link)[0]}:{self.session.link_peer(link)[1]}"
+        lockstep = (f" lockstep=on timeout={self.options.lockstep_timeout_s:g}s"
+                    if self.options.lockstep else "")
         return (f"sitl-plant ready instance={self.options.instance} sysid={self.session.system_id} "
                 f"offboard={pair(LINK_OFFBOARD)} gcs={pair(LINK_GCS)} "
-                f"speed={float(self.options.speed_factor)}")
+                f"speed={float(self.options.speed_factor)}{lockstep}")
 
     def close(self) -> None:
         """Stop timers, write what the physics produced, close the log and the sockets."""
@@ -296,6 +345,10 @@ class PlantServer:
         if self._flush_handle is not None:
             self._flush_handle.cancel()
             self._flush_handle = None
+        for handle in (self._lockstep_watch, self._lockstep_run, self._announce_handle):
+            if handle is not None:
+                handle.cancel()
+        self._lockstep_watch = self._lockstep_run = self._announce_handle = None
         if self._clock is not None:
             now = self._event_time()
             self.session.handle_timer(now)
@@ -305,6 +358,10 @@ class PlantServer:
             self._log_file.flush()
             self._log_file.close()
             self._log_file = None
+        if self._meta_file is not None:
+            self._meta_file.writelines(f"{line}\n" for line in self.closing_meta())
+            self._meta_file.close()
+            self._meta_file = None
         if self._tlog is not None:
             self._tlog.close()
             self._tlog = None
@@ -314,7 +371,20 @@ class PlantServer:
 
     @property
     def sim_time_s(self) -> float:
-        return self._clock.now() if self._clock else 0.0
+        if self._clock is None:
+            return 0.0
+        return self.session.now if self._lockstep_paced() else self._clock.now()
+
+    def closing_meta(self) -> list[str]:
+        """The sidecar's last lines, written on exit: where the log ends, lockstep counts."""
+        lines = [f"end_t_s: {self.session.now:.6f}"]
+        ls = self.session.lockstep
+        if ls is not None:
+            c = ls.counters
+            lines.append(f"lockstep_result: {'held' if c.timeouts == 0 else 'timed out'}; "
+                         f"ticks={c.ticks} timeouts={c.timeouts} stale_stamps={c.stale_stamps} "
+                         f"resends_dropped={c.resends_dropped} releases={c.releases}")
+        return lines
 
     # --- events -----------------------------------------------------------------------------------
 
@@ -333,6 +403,9 @@ class PlantServer:
 
     def _on_timer(self) -> None:
         self._timer = None
+        if self._lockstep_paced():
+            self._lockstep_on_timer()
+            return
         if math.isfinite(self._timer_sim_s):
             self._clock.advance_to(self._timer_sim_s)
         now = self._event_time()
@@ -342,7 +415,10 @@ class PlantServer:
 
     def _event_time(self) -> float:
         """Sim time of the event being handled: the clock's, unless reaching it would take more
-        than MAX_STEPS_PER_EVENT physics steps; then the clock slips back to what can be run."""
+        than MAX_STEPS_PER_EVENT physics steps; then the clock slips back to what can be run.
+        In lockstep: the session's own time (time moves only through the deadlines)."""
+        if self._lockstep_paced():
+            return self.session.now
         now = self._clock.now()
         limit = self.session.now + MAX_STEPS_PER_EVENT / self.options.physics_rate_hz
         if now <= limit:
@@ -357,16 +433,119 @@ class PlantServer:
         for text in self.session.pop_new_handler_errors():
             print(f"sitl-plant: handler error (each kind is reported once): {text}",
                   file=self._err, flush=True)
+        if self.session.lockstep is not None:
+            self._lockstep_after_event()
         self._arm_timer()
 
     def _arm_timer(self) -> None:
         when = self.session.get_timer()
+        ls = self.session.lockstep
+        if ls is not None and ls.engaged and (ls.state is not LockstepState.RUNNING
+                                              or self.options.speed_factor == 0):
+            self._cancel_timer()   # the session caps `when` at the limit; unlimited: chunks
+            return
         if self._timer is not None:
             if when >= self._timer_sim_s:
                 return
             self._timer.cancel()
         self._timer_sim_s = when
         self._timer = self._loop.call_at(self._clock.loop_time_at(when), self._on_timer)
+
+    def _cancel_timer(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self._timer_sim_s = math.inf
+
+    # --- lockstep ---------------------------------------------------------------------------------
+
+    def _lockstep_paced(self) -> bool:
+        """True while the lockstep, not the clock, decides simulated time."""
+        ls = self.session.lockstep
+        return ls is not None and ls.engaged
+
+    def _lockstep_after_event(self) -> None:
+        """After any event: start the run a stamp allowed, keep the wall timeout in step."""
+        ls = self.session.lockstep
+        started = ls.state is LockstepState.RUNNING and self._ls_last_state is not ls.state
+        self._ls_last_state = ls.state
+        if ls.state is LockstepState.RUNNING:
+            if self.options.speed_factor == 0:
+                if self._lockstep_run is None:
+                    self._lockstep_run = self._loop.call_soon(self._lockstep_run_chunk)
+            elif started and self._clock.now() > ls.limit_s:
+                # The client took longer than a tick: resume at the speed factor from here
+                # instead of racing to catch up with the wall.
+                self._clock.slip_to(self.session.now)
+        if ls.watched:
+            if self._lockstep_watch is None:
+                self._lockstep_watch = self._loop.call_later(
+                    self.options.lockstep_timeout_s, self._lockstep_timed_out)
+        elif self._lockstep_watch is not None:
+            self._lockstep_watch.cancel()
+            self._lockstep_watch = None
+        if ls.state is LockstepState.WAITING and self._announce_handle is None:
+            self._announce_handle = self._loop.call_later(ANNOUNCE_PERIOD_S, self._announce)
+
+    def _run_deadlines(self, target: float, max_steps: int) -> bool:
+        """Run the session's deadlines up to ``target`` (sim s) one by one, each at its own
+        time (lockstep never skips one), sending after each; stop once ``max_steps`` physics
+        steps are done. True if every deadline up to ``target`` has run."""
+        session = self.session
+        stop_at = session.now + max_steps / self.options.physics_rate_hz
+        while (t := session.get_timer()) <= target:
+            if t > stop_at:
+                return False
+            t = max(t, session.now)
+            session.handle_timer(t)
+            self._send(t)
+        return True
+
+    def _lockstep_run_chunk(self) -> None:
+        """Unlimited speed: run toward the lockstep limit (the session sends the tick when it
+        gets there), at most MAX_STEPS_PER_EVENT physics steps per call (SIGTERM is served
+        between calls)."""
+        self._lockstep_run = None
+        ls = self.session.lockstep
+        if ls.state is LockstepState.RUNNING:
+            self._run_deadlines(ls.limit_s, MAX_STEPS_PER_EVENT)
+        self._after_session(self.session.now)
+
+    def _lockstep_on_timer(self) -> None:
+        """A paced timer (speed factor > 0), or the start: run the deadlines the clock has
+        reached (standing still: those due at the current instant)."""
+        ls = self.session.lockstep
+        if math.isfinite(self._timer_sim_s):
+            self._clock.advance_to(self._timer_sim_s)
+        self._timer_sim_s = math.inf
+        if ls.state is not LockstepState.RUNNING:
+            self._run_deadlines(self.session.now, MAX_STEPS_PER_EVENT)
+        elif not self._run_deadlines(min(self._clock.now(), ls.limit_s), MAX_STEPS_PER_EVENT):
+            self.clock_slips += 1
+            self._clock.slip_to(self.session.now)
+        self._after_session(self.session.now)
+
+    def _lockstep_timed_out(self) -> None:
+        self._lockstep_watch = None
+        ls = self.session.lockstep
+        if not ls.watched:
+            return
+        now = self.session.now
+        self.session.lockstep_timeout(now)
+        self._clock.slip_to(now)
+        print(f"sitl-plant: lockstep: no step within {self.options.lockstep_timeout_s:g} s "
+              f"(wall) at t={now:.3f} s: running free at speed {self.options.free_speed:g} "
+              "until the next stamp", file=self._err, flush=True)
+        self._after_session(now)
+
+    def _announce(self) -> None:
+        """While a lockstep plant stands still: repeat this instant's telemetry and marker."""
+        self._announce_handle = None
+        ls = self.session.lockstep
+        if ls.state is not LockstepState.WAITING:
+            return
+        self.session.lockstep_announce(self.session.now)
+        self._after_session(self.session.now)
 
     def _send(self, now: float) -> None:
         out = self.session.datagrams_to_send(now)
@@ -415,6 +594,7 @@ class PlantServer:
     def _open_log(self, path: str) -> None:
         o = self.options
         self._log_file = Path(path).open("w", encoding="utf-8", newline="")
+        self._meta_file = meta_path(path).open("w", encoding="utf-8")
         meta = [
             ("format", "sitl-plant ground truth (docs/plant-server.md#ground-truth-log)"),
             ("scenario", o.scenario),
@@ -425,9 +605,10 @@ class PlantServer:
             ("physics_rate_hz", f"{o.physics_rate_hz:g}"),
             ("home", f"{o.home.lat_deg:.7f},{o.home.lon_deg:.7f},{o.home.alt_m:.2f}"),
             ("frames", "NED earth (origin = home), FRD body"),
+            ("lockstep", f"on, timeout {o.lockstep_timeout_s:g} s wall" if o.lockstep else "off"),
         ]
-        self._log = GroundTruthLog(self._log_file, meta=meta, physics_dt_s=1.0 / o.physics_rate_hz,
-                                   log_rate_hz=o.log_rate_hz)
+        self._log = GroundTruthLog(self._log_file, meta=meta, meta_out=self._meta_file,
+                                   physics_dt_s=1.0 / o.physics_rate_hz, log_rate_hz=o.log_rate_hz)
 
     def _write_log(self) -> None:
         batches = self.session.pop_log_batches()
@@ -437,6 +618,8 @@ class PlantServer:
             self._log.write_batch(records, status)
 
     def _periodic_flush(self) -> None:
+        if self._meta_file is not None:
+            self._meta_file.flush()
         if self._log_file is not None:
             self._log_file.flush()
             if self._log_file.tell() > self._log_max_bytes:
@@ -455,7 +638,9 @@ async def serve(options: ServerOptions, *, stop: asyncio.Event | None = None,
     session = build_session(options, unix_time_at_boot_s=time.time())
     server = PlantServer(options, session)
     stop = stop or asyncio.Event()
-    for flag, path in (("--log", options.log_path), ("--tlog", options.tlog_path)):
+    sidecar = str(meta_path(options.log_path)) if options.log_path else None
+    for flag, path in (("--log", options.log_path), ("--log", sidecar),
+                       ("--tlog", options.tlog_path)):
         if path:
             try:
                 Path(path).open("a", encoding="utf-8").close()
@@ -494,6 +679,12 @@ def exit_summary(server: PlantServer, sim_s: float, wall_s: float) -> str:
         f"failsafes {c.failsafes}", f"late timers {c.late_timers}",
         f"clock slips {server.clock_slips}",
     ]
+    ls = session.lockstep
+    if ls is not None:
+        lc = ls.counters
+        parts.append(f"lockstep {ls.state.value}: {lc.ticks} ticks, {lc.timeouts} timeouts, "
+                     f"{lc.stale_stamps} stale stamps, {lc.resends_dropped} re-sent setpoints "
+                     f"dropped, {lc.releases} releases")
     sc = session.signing.counters
     if session.signing.key is not None:
         parts.append(f"signing: {sc.unsigned_dropped} unsigned and {sc.bad_signature} wrongly "

@@ -145,6 +145,10 @@ class StreamSchedule:
                     stream.next_due_s = now + stream.interval_s
         return due
 
+    def active(self) -> list[int]:
+        """Messages streamed on this link now, in schedule order."""
+        return [msg_id for msg_id, s in self._streams.items() if s.interval_s is not None]
+
     def next_due_s(self) -> float:
         """Earliest deadline of any active stream (inf if none)."""
         return min(

@@ -2,7 +2,8 @@
 
 ``PlantProcess`` starts ``python -m sitl_plant`` as a subprocess, waits for its ``sitl-plant ready``
 line and always terminates it. ``MavClient`` is a tiny pymavlink client over a plain UDP
-socket (the generated codec, not mavutil) with sim-time aware waits.
+socket (the generated codec, not mavutil) with sim-time aware waits. ``read_truth`` reads the
+plant's ground-truth CSV (a plain CSV; its metadata is in the ``.meta.txt`` sidecar).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 READY = re.compile(
@@ -47,6 +49,28 @@ def parse_ready(line: str) -> Ready:
     g = m.groups()
     return Ready(int(g[0]), int(g[1]), (g[2], int(g[3])), (g[4], int(g[5])),
                  (g[6], int(g[7])), (g[8], int(g[9])), float(g[10]))
+
+
+def read_truth(path: Path) -> dict[str, np.ndarray]:
+    """The ground-truth CSV as columns (complete rows only: the file may be mid-write); ``mode``
+    as text, the rest as floats."""
+    lines = [line for line in Path(path).read_text().splitlines() if line]
+    header = lines[0].split(",")
+    rows = [line.split(",") for line in lines[1:] if line.count(",") == len(header) - 1]
+    return {name: np.array([row[i] for row in rows], dtype=str if name == "mode" else float)
+            for i, name in enumerate(header)}
+
+
+def truth_meta(path: Path) -> dict[str, str]:
+    """The ground-truth log's sidecar (``truth.csv`` -> ``truth.meta.txt``) as ``key: value``."""
+    p = Path(path)
+    side = p.with_name(p.stem + ".meta.txt")
+    out = {}
+    for line in side.read_text().splitlines():
+        key, sep, value = line.partition(": ")
+        if sep:
+            out[key] = value
+    return out
 
 
 def free_udp_socket() -> socket.socket:

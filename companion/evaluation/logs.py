@@ -1,10 +1,11 @@
 """Readers for the two CSV logs a flight leaves: the plant's ground truth and the companion's log.
 
-Both files share one shape: one header row, then one row per sample; metadata (units,
-scenario, seed, controller...) and events are comments — ``#`` lines before the header in the
-plant's log, a ``<name>.meta.txt`` sidecar beside the companion's (``flightlog.meta_path``),
-read into :attr:`LogTable.comments` either way. Columns are read by name into
-numpy arrays — text columns (``mode``, ``phase``, ``status``) as ``str`` arrays, the others as
+Both files share one shape: a plain CSV, one header row, then one row per sample; metadata
+(units, scenario, seed, controller...) and events are in the ``<name>.meta.txt`` sidecar beside
+each (``flight.csv`` -> ``flight.meta.txt``, ``plant.csv`` -> ``plant.meta.txt``: the plant and
+the companion name it the same way), read into :attr:`LogTable.comments`; ``#`` lines before
+the header, which neither writes any more, are read as comments too. Columns are read by name
+into numpy arrays — text columns (``mode``, ``phase``, ``status``) as ``str`` arrays, the others as
 ``float`` (booleans written as 0/1 or true/false become 1.0/0.0; an empty field is NaN).
 
 - Ground truth (written by ``sitl-plant --log``; format in docs/plant-server.md#ground-truth-log): :data:`GROUND_TRUTH_COLUMNS`.
@@ -50,9 +51,10 @@ GROUND_TRUTH_COLUMNS: tuple[str, ...] = (
     "wind_vel_n_mps", "wind_vel_e_mps", "wind_vel_d_mps",
     "sp_roll_rad", "sp_pitch_rad", "sp_yaw_rad", "sp_thrust_norm",
     "rotor1_n", "rotor2_n", "rotor3_n", "rotor4_n",
-    "sp_rx_t_s", "sp_rx_count", "sp_rejected_count",
+    "sp_rx_t_s", "sp_rx_count", "sp_rejected_count", "lockstep_timeouts",
 )
-"""Columns of the plant's ground-truth log, in file order."""
+"""Columns of the plant's ground-truth log, in file order (``lockstep_timeouts``: lockstep waits
+that ran out of wall time so far, 0 without lockstep)."""
 
 FLIGHT_LOG_COLUMNS: tuple[str, ...] = REQUIRED_COLUMNS
 """Columns of the companion's flight log; more may follow."""
@@ -141,7 +143,7 @@ def _sidecar_lines(path: Path) -> list[str]:
 
 
 def read_log(path: str | Path, *, required: Sequence[str] = (), kind: str = "log") -> LogTable:
-    """Read a CSV log (``#`` comments and a ``.meta.txt`` sidecar, if any, become its comments);
+    """Read a CSV log (its ``.meta.txt`` sidecar and any ``#`` lines become its comments);
     every name in ``required`` must be a column.
 
     ``kind`` names the format in error messages ("ground-truth log", "flight log").

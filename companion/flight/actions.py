@@ -54,7 +54,8 @@ class LinkActions:
             t_s=t_s, pos_ned_m=state.pos_ned_m, vel_ned_mps=state.vel_ned_mps,
             mode=mode_name(link.flight_mode), armed=link.armed, on_ground=bool(link.on_ground),
             in_air=bool(link.in_air), telemetry_age_s=link.telemetry_age_s(),
-            offboard_request=self.offboard_request, command_busy=self.command_busy)
+            offboard_request=self.offboard_request, command_busy=self.command_busy,
+            failsafe=link.failsafe)
 
     def execute(self, actions: list[Action]) -> None:
         link = self.link

@@ -66,6 +66,9 @@ class FlightConfig:
     """Height above the takeoff point at which PX4's LAND mode takes over, m."""
     landed_timeout_s: float = 60.0
     """Give up waiting for touchdown after PX4 LAND was commanded, s."""
+    lockstep: bool = False
+    """The vehicle waits for our steps (`sitl-plant --lockstep`): fly in lockstep with it (the
+    same flight at any machine load). Only with clock = "vehicle"; never on PX4."""
 
 
 @dataclass(frozen=True)
@@ -188,6 +191,10 @@ def _section(cls: type, table: Any, name: str, source: str) -> Any:
 
 
 def _coerce(hint: Any, value: Any, where: str) -> Any:
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
@@ -221,6 +228,9 @@ def _check(c: AppConfig, source: str) -> None:
 
     if c.flight.clock not in CLOCK_KINDS:
         raise fail("flight.clock", f"expected one of {CLOCK_KINDS}, got {c.flight.clock!r}")
+    if c.flight.lockstep and c.flight.clock != "vehicle":
+        raise fail("flight.lockstep", "lockstep runs on the vehicle's clock: needs "
+                   "flight.clock = \"vehicle\"")
     if c.safety.abort_action not in ABORT_ACTIONS:
         raise fail("safety.abort_action",
                    f"expected one of {ABORT_ACTIONS}, got {c.safety.abort_action!r}")

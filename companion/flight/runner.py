@@ -17,6 +17,10 @@ build the reference horizon, run `controller.step` in a dedicated single-thread 
 solve never blocks telemetry or the UI, and never queues behind MAVSDK calls in the default pool),
 send the setpoint at once, feed the watchdog, write a log row.
 
+In lockstep (``FlightOptions.lockstep``, docs/companion.md#lockstep) the clock is the vehicle's
+tick: a step waits for the commands it started, then the clock stamps it and waits for the next
+tick's complete observation.
+
 Safety, checked every step: the watchdog thread (stale controller output, lost telemetry), the
 flight mode (someone else left OFFBOARD: stop at once, command nothing, report), the geofence and
 an interrupt request (SIGINT/SIGTERM: hold or land per config, disarm when landed, close the log).
@@ -41,10 +45,12 @@ from companion.flight.config import PX4_POSITION, AppConfig
 from companion.flight.flightlog import FlightLog, FlightLogRow
 from companion.flight.loop_record import (FlightStatus, LoopRecord, LoopStats, log_row,
                                           tuple3)
-from companion.flight.mission import Mission, MissionReference
+from companion.flight.mission import Mission, MissionError, MissionReference
+from companion.flight.mission_check import place_mission, prepare_mission
 from companion.flight.actions import LinkActions
 from companion.flight.stages import StageMachine
 from companion.link.clock import Clock, WallClock
+from companion.link.lockstep import LockstepClock
 from companion.link.state_feed import StateFeed
 from companion.link.vehicle import (MAVSDK_LOG, LinkError, VehicleLink, attitude_message,
                                     mode_name, position_message, route_mavsdk_log)
@@ -52,6 +58,11 @@ from companion.link.watchdog import Watchdog
 
 IDLE_THRUST_FRACTION = 0.2
 """Warm-up setpoints on the ground: level, this fraction of hover thrust (stays on the ground)."""
+LOCKSTEP_TIME_BUDGET_S = 60.0
+"""In lockstep the solver's wall-time budget is lifted to this (its iteration cap remains): a
+wall-time limit would make a loaded machine fly a different flight."""
+COMMAND_SETTLE_WALL_S = 5.0
+"""In lockstep, how long a step waits for the commands it started before stamping, wall s."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +84,12 @@ class FlightOptions:
     """Link, flight, safety and geofence settings (its controller/tuning fields are not used)."""
     comments: tuple[tuple[str, str], ...] = ()
     """Extra `# key: value` lines for the log header (scenario, seed, ...)."""
+    reanchor: bool = False
+    """Fly a plan relative to the takeoff point instead of where it was planned (docs/missions.md)."""
+    lockstep: bool = False
+    """The vehicle waits for our steps (`sitl-plant --lockstep`): the flight runs on the
+    lockstep clock, the same flight at any machine load (docs/companion.md#lockstep). Also set
+    by the config's ``flight.lockstep``."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +106,9 @@ class FlightSummary:
     hover_thrust_norm: float = math.nan
     duration_s: float = math.nan
     """Flight clock seconds from arming to the end."""
+    lockstep_timeouts: int | None = None
+    """Lockstep only: the times the lockstep did not hold (the vehicle stopped waiting for a
+    step, or we for the vehicle); 0 = the same flight at any machine load. None: no lockstep."""
 
 
 class FlightUI(Protocol):
@@ -110,6 +130,8 @@ class Preflight:
     origin_ned_m: np.ndarray
     """Where the vehicle stands: the mission's origin, NED, m."""
     yaw_rad: float
+    mission: Mission
+    """The mission as flown: speeds clamped, a plan placed at the takeoff point."""
 
 
 async def preflight(link: VehicleLink, options: FlightOptions,
@@ -144,7 +166,35 @@ async def preflight(link: VehicleLink, options: FlightOptions,
         raise FlightAborted(f"refused: MPC_THR_HOVER = {hover_thrust:g} is implausible")
     assert link.state is not None and link.attitude is not None
     return Preflight(hover_thrust, force_arm, link.state.pos_ned_m.copy(),
-                     math.radians(link.attitude.yaw_deg))
+                     math.radians(link.attitude.yaw_deg), await _placed_mission(link, options))
+
+
+GLOBAL_POSITION_WAIT_S = 3.0
+"""How long preflight waits for GLOBAL_POSITION_INT to place a plan, s."""
+
+
+async def _placed_mission(link: VehicleLink, options: FlightOptions) -> Mission:
+    """The mission checked for this config and, for a plan, placed at the takeoff point;
+    FlightAborted ("refused: ...") naming what is wrong."""
+    try:
+        mission = prepare_mission(options.mission, options.config)
+        if mission.planned_home is None:
+            return mission
+        deadline = time.monotonic() + GLOBAL_POSITION_WAIT_S
+        while link.global_position is None and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        if link.global_position is None:
+            if options.reanchor:
+                return replace(mission, notes=mission.notes + (
+                    "plan re-anchored at the takeoff point (no global position to compare "
+                    "with its plannedHomePosition)",))
+            raise FlightAborted("refused: the vehicle reports no global position "
+                                "(GLOBAL_POSITION_INT) to place the plan where it was planned; "
+                                "--reanchor flies it relative to the takeoff point")
+        return place_mission(mission, options.config, *link.global_position,
+                             reanchor=options.reanchor)
+    except MissionError as e:
+        raise FlightAborted(f"refused: {e}") from None
 
 
 class _Flight:
@@ -172,14 +222,18 @@ class _Flight:
         self.hover_thrust = math.nan
         self.force_arm = False
         self.origin = np.zeros(3)
+        self.mission = options.mission
+        """The mission as flown, once preflight has checked and placed it."""
         self.u_prev = np.zeros(3)
         self.disturbance = np.zeros(3)
         self.state_feed = StateFeed(self.tuning.mass_kg)
         self.record = LoopRecord()
         self.trip: str | None = None
+        self.lockstep = isinstance(clock, LockstepClock)
         self.last_status = ""
         self.watchdog = Watchdog(
-            clock, self._watchdog_close, link.telemetry_age_s,
+            clock.watchdog_view() if isinstance(clock, LockstepClock) else clock,
+            self._watchdog_close, link.telemetry_age_s,
             setpoint_timeout_s=self.cfg.safety.setpoint_timeout_s,
             telemetry_timeout_s=self.cfg.safety.telemetry_timeout_s,
             period_wall_s=self.cfg.safety.watchdog_period_wall_s,
@@ -245,7 +299,7 @@ class _Flight:
             "config": self.cfg.source,
             "connect_url": self.o.connect_url,
             "mission": f"{self.o.mission.name} ({self.o.mission.source})",
-            "clock": self.o.clock,
+            "clock": "lockstep" if self.lockstep else self.o.clock,
             "vehicle": f"MPC_THR_HOVER={self.hover_thrust:.4f}",
             "origin_ned_m": " ".join(f"{v:.3f}" for v in self.origin),
             **dict(self.o.comments),
@@ -266,7 +320,10 @@ class _Flight:
         checked = await preflight(self.link, self.o, self.event)
         self.hover_thrust, self.force_arm = checked.hover_thrust_norm, checked.force_arm
         self.origin = checked.origin_ned_m
-        self.machine = StageMachine(self.o.mission, MissionReference(self.o.mission, self.origin),
+        self.mission = checked.mission
+        for note in self.mission.notes:
+            self.event(f"mission: {note}")
+        self.machine = StageMachine(self.mission, MissionReference(self.mission, self.origin),
                                     self.origin, self.cfg, checked.yaw_rad)
         self.open_log()
         self.watchdog.start()
@@ -285,6 +342,8 @@ class _Flight:
         anchor, k = self.clock.now_s(), 0
         last_wake = math.nan
         while self.machine.stage != "done":
+            if self.lockstep:
+                await self._settle_commands()
             await self.clock.sleep_until(anchor + k * dt)
             now_abs = self.clock.now_s()
             if now_abs < anchor + (k - 2) * dt:
@@ -403,15 +462,40 @@ class _Flight:
             rate_hz=self.record.recent_rate_hz(),
             missed_deadlines=self.record.missed, state_age_ms=row.state_age_ms,
             waypoint_index=row.waypoint_index,
-            waypoint_count=len(self.o.mission.waypoints),
-            mission_t_s=(t - m.mission_t0) if m is not None and m.stage == "mission" else (
+            waypoint_count=len(self.mission.waypoints),
+            mission_t_s=m.mission_time(t) if m is not None and m.stage == "mission" else (
                 mref.duration_s if self.mission_completed and mref else 0.0),
             mission_duration_s=mref.duration_s if mref else math.nan,
             controller=self.o.controller, status=row.status,
             events=tuple(self.events[-5:]))
 
+    async def _settle_commands(self) -> None:
+        """Lockstep: the commands this step started are answered before it is stamped, so the
+        vehicle handles them at this tick whatever the host's timing."""
+        for task in (self.actions.offboard_task, self.actions.command_task):
+            if task is not None and not task.done():
+                try:
+                    await asyncio.wait_for(asyncio.shield(task), COMMAND_SETTLE_WALL_S)
+                except (asyncio.TimeoutError, Exception):  # its outcome is the stages' concern
+                    pass
+
     def stats(self) -> LoopStats:
-        return self.record.stats(self.clock.wall_per_clock_s(), self.state_feed.carried)
+        clock = self.clock
+        wall_per_clock = (clock.measured_wall_per_clock_s() if isinstance(clock, LockstepClock)
+                          else clock.wall_per_clock_s())
+        return self.record.stats(wall_per_clock, self.state_feed.carried)
+
+    def lockstep_report(self) -> tuple[int, str] | None:
+        """(times the lockstep did not hold, a one-line account), None without lockstep."""
+        clock = self.clock
+        if not isinstance(clock, LockstepClock):
+            return None
+        breaks = clock.vehicle_timeouts + clock.stalls + clock.free_runs + self.link.stamp_errors
+        speed = 1.0 / max(clock.measured_wall_per_clock_s(), 1e-9)
+        return breaks, (f"lockstep: {clock.ticks} ticks at {speed:.1f}x real time; the vehicle "
+                        f"timed out waiting {clock.vehicle_timeouts} times, we stalled "
+                        f"{clock.stalls}, it ran past us {clock.free_runs}, "
+                        f"{self.link.stamp_errors} stamps not sent")
 
     def final_outcome(self) -> str:
         if self.outcome:
@@ -425,6 +509,9 @@ class _Flight:
         self.watchdog.stop()
         await self.actions.close("flight ended")
         self.solver.shutdown(wait=False)
+        report = self.lockstep_report()
+        if report is not None:
+            self.event(report[1])
         if self.log is not None:
             self.log.comment(f"outcome: {self.final_outcome()}")
             self.log.close()
@@ -451,12 +538,24 @@ async def fly(options: FlightOptions, *, ui: FlightUI | None = None,
     else:
         route_mavsdk_log(None)
     cfg = options.config
+    lockstep = options.lockstep or cfg.flight.lockstep
+    if lockstep and options.clock != "vehicle":
+        return FlightSummary(outcome="refused: lockstep runs on the vehicle's clock, not "
+                             f"--clock {options.clock}", landed=False, mission_completed=False,
+                             log_path=options.log_path, stats=None, events=())
+    if lockstep:
+        options = replace(options, tuning=replace(options.tuning,
+                                                  time_budget_s=LOCKSTEP_TIME_BUDGET_S))
     link = VehicleLink(options.connect_url, autopilot_timeout_s=cfg.link.autopilot_timeout_s,
-                       position_rate_hz=cfg.link.position_rate_hz)
+                       position_rate_hz=cfg.link.position_rate_hz, lockstep=lockstep)
     flight: _Flight | None = None
     try:
         await link.open()
         clock: Clock = link.vehicle_clock if options.clock == "vehicle" else WallClock()
+        if lockstep:
+            await link.wait_for_lockstep(cfg.link.autopilot_timeout_s)
+            assert link.lockstep_clock is not None
+            clock = link.lockstep_clock
         flight = _Flight(options, link, clock, ui, interrupt)
         link.on_event(lambda text: flight.event(text) if flight is not None else None)
         try:
@@ -474,12 +573,15 @@ async def fly(options: FlightOptions, *, ui: FlightUI | None = None,
             await flight.shutdown()
         outcome = flight.final_outcome()
         landed = bool(link.on_ground)
+        report = flight.lockstep_report()
         return FlightSummary(
             outcome=outcome, landed=landed, mission_completed=flight.mission_completed,
             log_path=options.log_path, stats=flight.stats(), events=tuple(flight.events),
-            hover_thrust_norm=flight.hover_thrust, duration_s=flight.now())
+            hover_thrust_norm=flight.hover_thrust, duration_s=flight.now(),
+            lockstep_timeouts=report[0] if report is not None else None)
     except LinkError as e:
         return FlightSummary(outcome=f"failed: {e}", landed=False, mission_completed=False,
                              log_path=options.log_path, stats=None, events=(str(e),))
     finally:
+        await link.release_lockstep()
         await link.close()

@@ -3,6 +3,10 @@
     async with PlantProcess(scenario="paper-constant", speed_factor=3.0, log_path=p) as plant:
         summary = await fly(FlightOptions(connect_url=plant.connect_url, ...))
 
+    # the same flight at any machine load, as fast as the CPU allows:
+    async with PlantProcess(scenario="dryden-light", lockstep=True, speed_factor=0.0) as plant:
+        summary = await fly(FlightOptions(connect_url=plant.connect_url, lockstep=True, ...))
+
 Everything binds to 127.0.0.1; the plant's own ports are ephemeral and the ports it sends to
 (where the companion and a ground station listen) are picked free here. The companion side
 imports nothing from `sitl_plant`: they meet only on the wire.
@@ -62,9 +66,18 @@ class PlantProcess:
                  log_path: str | Path | None = None, extra_args: list[str] | None = None,
                  offboard_port: int | None = None, gcs_port: int | None = None,
                  plant_offboard_port: int = 0, plant_gcs_port: int = 0,
-                 start_timeout_s: float = 20.0) -> None:
+                 start_timeout_s: float = 20.0, lockstep: bool = False,
+                 lockstep_timeout_s: float | None = None) -> None:
+        """``speed_factor``: simulated s per wall s; 0 = as fast as the CPU allows (only with
+        ``lockstep``). ``lockstep``: ``--lockstep``, the plant waits for the companion's steps
+        (fly with ``FlightOptions(lockstep=True)``); ``lockstep_timeout_s``: its wall timeout
+        (None: the plant's default, 2 s)."""
+        if speed_factor == 0 and not lockstep:
+            raise ValueError("speed_factor 0 (as fast as the CPU allows) needs lockstep=True")
         self.scenario = scenario
         self.speed_factor = speed_factor
+        self.lockstep = lockstep
+        self.lockstep_timeout_s = lockstep_timeout_s
         self.seed = seed
         self.log_path = Path(log_path) if log_path is not None else None
         self.extra_args = list(extra_args or [])
@@ -100,6 +113,10 @@ class PlantProcess:
                "--gcs-remote-port", str(self.gcs_port)]
         if self.log_path is not None:
             cmd += ["--log", str(self.log_path)]
+        if self.lockstep:
+            cmd += ["--lockstep"]
+            if self.lockstep_timeout_s is not None:
+                cmd += ["--lockstep-timeout-s", f"{self.lockstep_timeout_s:g}"]
         return cmd + self.extra_args
 
     async def start(self) -> "PlantProcess":

@@ -12,6 +12,10 @@ MAVSDK 4.x (`mavsdk.asyncio`) facts this module is built around:
   own re-sending (offboard.stop(), which requests HOLD).
 - MAVSDK logs to stderr, DEBUG included: `route_mavsdk_log` sends warnings and errors to a file
   and a counter, and drops the rest.
+- With ``lockstep=True`` (a simulator that waits for our steps, `lockstep.py`) position,
+  attitude, armed, mode and landed state come from one raw subscription (mavlink_direct, every
+  message, in wire order) instead of the telemetry plugin, whose topics are not ordered with
+  each other: at the vehicle's tick marker the observation is that tick's.
 """
 
 from __future__ import annotations
@@ -37,6 +41,15 @@ from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
 from companion.link.clock import Clock, VehicleClock, WallClock
+from companion.link.lockstep import (STAMP_NAME, LockstepClock, heartbeat_armed, landed_state,
+                                     px4_flight_mode)
+
+MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 5, 6
+HEARTBEAT_TOPICS = frozenset({"armed", "flight_mode"})
+"""Telemetry topics read from the raw HEARTBEAT instead, with its system status."""
+LOCKSTEP_RAW_TOPICS = frozenset({"position_velocity_ned", "attitude_euler",
+                                 "attitude_quaternion", "armed", "flight_mode", "landed_state"})
+"""Telemetry topics a lockstep link reads from its raw, ordered feed instead."""
 
 
 class LinkError(RuntimeError):
@@ -191,6 +204,10 @@ class SetpointGate:
                 pass   # the stream is stopped locally even when the HOLD request fails
         return was_open
 
+    async def after_setpoints(self, fn: Callable[[], Any]) -> Any:
+        """Run ``fn`` on the setpoint thread, after every setpoint handed over before it."""
+        return await asyncio.get_running_loop().run_in_executor(self._executor, fn)
+
     def shutdown(self) -> None:
         self._executor.shutdown(wait=False)
 
@@ -201,8 +218,17 @@ class VehicleLink:
     """One MAVSDK connection to one autopilot; use `async with VehicleLink(...)`."""
 
     def __init__(self, connect_url: str, *, autopilot_timeout_s: float = 10.0,
-                 wall: Clock | None = None, position_rate_hz: float = 50.0) -> None:
+                 wall: Clock | None = None, position_rate_hz: float = 50.0,
+                 lockstep: bool = False) -> None:
+        """``lockstep``: the vehicle waits for our steps (`sitl-plant --lockstep`); the flight
+        then runs on :attr:`lockstep_clock`."""
         self.connect_url = connect_url
+        self.lockstep = lockstep
+        self.lockstep_clock: LockstepClock | None = None
+        self._direct: MavlinkDirectAsync | None = None
+        self._sysid = 0
+        self.stamp_errors = 0
+        """Lockstep stamps MAVSDK could not send."""
         self.autopilot_timeout_s = autopilot_timeout_s
         self.position_rate_hz = position_rate_hz
         self.wall = wall if wall is not None else WallClock()
@@ -214,6 +240,10 @@ class VehicleLink:
         self.flight_mode: FlightMode | None = None
         self.landed_state: LandedState | None = None
         self.health: Any = None
+        self.system_status: int | None = None
+        """HEARTBEAT system_status (MAV_STATE) of the autopilot; None until one arrives."""
+        self.global_position: tuple[float, float, float] | None = None
+        """GLOBAL_POSITION_INT: latitude deg, longitude deg, altitude m AMSL (None: not yet)."""
         self.connected = False
         self.last_rx_wall_s = -math.inf     # host time of the last telemetry message of any kind
         self.mode_changes: list[tuple[float, str]] = []   # (wall_s, PX4 mode name)
@@ -249,6 +279,10 @@ class VehicleLink:
         self.offboard = OffboardAsync(system)
         self.param = ParamAsync(system)
         self.gate = SetpointGate(self.offboard)
+        self._sysid = await system.get_system_id()
+        self._direct = MavlinkDirectAsync(system)
+        if self.lockstep:
+            self.lockstep_clock = LockstepClock(self._send_stamp, self.wall)
         self._start_telemetry_tasks()
         # LOCAL_POSITION_NED up (PX4 default 30 Hz); ATTITUDE (100 Hz) and ATTITUDE_QUATERNION
         # (50 Hz) down: every message we subscribe to crosses into Python, holding the GIL.
@@ -271,7 +305,7 @@ class VehicleLink:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks.clear()
-        for plugin in (self.offboard, self.action, self.telemetry, self.param):
+        for plugin in (self.offboard, self.action, self.telemetry, self.param, self._direct):
             if plugin is not None:
                 plugin.destroy()
         if self._mavsdk is not None:
@@ -308,8 +342,17 @@ class VehicleLink:
             ("flight_mode", t.subscribe_flight_mode(), self._on_mode),
             ("landed_state", t.subscribe_landed_state(), self._on_landed),
             ("health", t.subscribe_health(), self._on_health),
+            ("position", t.subscribe_position(), self._on_global_position),
             ("connection", self.system.is_connected_state(), self._on_connected),
         ]
+        assert self._direct is not None
+        if self.lockstep:   # these come from the raw feed, in wire order
+            topics = [topic for topic in topics if topic[0] not in LOCKSTEP_RAW_TOPICS]
+            topics.append(("lockstep", self._direct.subscribe_message(""), self._on_raw))
+        else:   # armed, mode and system status from one message, so they change together
+            topics = [topic for topic in topics if topic[0] not in HEARTBEAT_TOPICS]
+            topics.append(("heartbeat", self._direct.subscribe_message("HEARTBEAT"),
+                           self._on_heartbeat_message))
         for name, stream, handler in topics:
             self._tasks.append(asyncio.create_task(self._latest(stream, handler),
                                                    name=f"telemetry-{name}"))
@@ -367,13 +410,126 @@ class VehicleLink:
     def _on_health(self, health: Any) -> None:
         self.health = health
 
+    def _on_global_position(self, p: Any) -> None:
+        values = (p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)
+        if all(math.isfinite(v) for v in values):
+            self.global_position = values
+
     def _on_connected(self, connected: bool) -> None:
         if connected != self.connected:
             self._event("link: vehicle " + ("connected" if connected else "disconnected"))
         self.connected = connected
 
+    # the lockstep link: every message, in wire order ----------------------------------------
+    def _on_raw(self, msg: Any) -> None:
+        if msg.system_id != self._sysid or msg.component_id != 1:
+            return
+        handler = self._RAW_HANDLERS.get(msg.message_name)
+        clock = self.lockstep_clock
+        assert clock is not None
+        if handler is None:
+            clock.on_telemetry(None, self.wall.now_s())
+            return
+        handler(self, json.loads(msg.fields_json))
+
+    def _raw_position(self, f: dict) -> None:
+        wall_s = self._rx()
+        self.state = StateSample(np.array([f["x"], f["y"], f["z"]], dtype=float),
+                                 np.array([f["vx"], f["vy"], f["vz"]], dtype=float),
+                                 f["time_boot_ms"] / 1000.0, wall_s)
+        self.lockstep_clock.on_telemetry(f["time_boot_ms"], wall_s)
+
+    def _raw_attitude(self, f: dict) -> None:
+        wall_s = self._rx()
+        self.attitude = AttitudeSample(math.degrees(f["roll"]), math.degrees(f["pitch"]),
+                                       math.degrees(f["yaw"]), f["time_boot_ms"] / 1000.0)
+        self.lockstep_clock.on_telemetry(f["time_boot_ms"], wall_s)
+
+    def _raw_heartbeat(self, f: dict) -> None:
+        self.lockstep_clock.on_telemetry(None, self.wall.now_s())
+        self._heartbeat(f)
+
+    def _on_heartbeat_message(self, msg: Any) -> None:
+        if msg.system_id == self._sysid and msg.component_id == 1:
+            self._heartbeat(json.loads(msg.fields_json))
+
+    def _heartbeat(self, f: dict) -> None:
+        """The autopilot's HEARTBEAT: system status, armed and mode, in that order (a failsafe's
+        mode change is seen with the status that names it)."""
+        self.system_status = int(f["system_status"])
+        self._on_armed(heartbeat_armed(f["base_mode"]))
+        self._on_mode(px4_flight_mode(f["base_mode"], f["custom_mode"]))
+
+    @property
+    def failsafe(self) -> bool:
+        """PX4 reports a failsafe: armed with system status CRITICAL or EMERGENCY (PX4's
+        HEARTBEAT sets CRITICAL while ``vehicle_status.failsafe``)."""
+        return bool(self.armed) and self.system_status in (MAV_STATE_CRITICAL,
+                                                           MAV_STATE_EMERGENCY)
+
+    def _raw_extended_sys_state(self, f: dict) -> None:
+        self.lockstep_clock.on_telemetry(None, self.wall.now_s())
+        self._on_landed(landed_state(f["landed_state"]))
+
+    def _raw_named_value_int(self, f: dict) -> None:
+        clock = self.lockstep_clock
+        clock.on_telemetry(None, self.wall.now_s())
+        if f.get("name") == STAMP_NAME:
+            clock.on_marker(int(f["time_boot_ms"]), int(f["value"]))
+
+    _RAW_HANDLERS: dict[str, Callable[["VehicleLink", dict], None]] = {
+        "LOCAL_POSITION_NED": _raw_position, "ATTITUDE": _raw_attitude,
+        "HEARTBEAT": _raw_heartbeat, "EXTENDED_SYS_STATE": _raw_extended_sys_state,
+        "NAMED_VALUE_INT": _raw_named_value_int,
+    }
+
+    async def _send_stamp(self, tick_ms: int, next_ms: int) -> None:
+        """One lockstep stamp, on the setpoint thread (so after the step's setpoint)."""
+        assert self._direct is not None and self.gate is not None
+        message = MavlinkMessage(
+            message_name="NAMED_VALUE_INT", target_system_id=self._sysid, target_component_id=1,
+            fields_json=json.dumps({"time_boot_ms": tick_ms & 0xFFFFFFFF, "name": STAMP_NAME,
+                                    "value": next_ms}))
+        plugin = self._direct._plugin
+
+        def send() -> None:
+            try:
+                plugin.send_message(message)
+            except MavlinkDirectError:
+                self.stamp_errors += 1   # the vehicle then does not step: the clock stalls
+        await self.gate.after_setpoints(send)
+
+    async def wait_for_lockstep(self, timeout_s: float) -> None:
+        """Until the vehicle's first lockstep marker (wall ``timeout_s``); LinkError if none."""
+        clock = self.lockstep_clock
+        assert clock is not None
+        deadline = self.wall.now_s() + timeout_s
+        while not clock.started:
+            if self.wall.now_s() > deadline:
+                raise LinkError(
+                    f"no lockstep marker from the vehicle within {timeout_s:g} s: is it "
+                    "sitl-plant --lockstep? (PX4, or a plant without --lockstep: fly without "
+                    "--lockstep)")
+            await asyncio.sleep(0.02)
+
+    async def release_lockstep(self) -> None:
+        """Stop stepping: end the setpoint stream first (so that no re-sent setpoint arrives
+        after the release), then the release stamp; the vehicle's time then stands still."""
+        if self.lockstep_clock is None or self.gate is None:
+            return
+        gate = self.gate
+        await asyncio.get_running_loop().run_in_executor(
+            None, lambda: gate.close("lockstep released", stop_offboard=True))
+        try:
+            await self.lockstep_clock.release()
+        except Exception:   # MavlinkDirectError, or the plugin already destroyed
+            pass
+
     def telemetry_age_s(self) -> float:
-        """Host seconds since the last streamed telemetry (position, attitude) arrived."""
+        """Host seconds since the last streamed telemetry (position, attitude) arrived; in
+        lockstep, the seconds the vehicle has been silent while we wait for it."""
+        if self.lockstep_clock is not None:
+            return self.lockstep_clock.silence_wall_s()
         return self.wall.now_s() - self.last_rx_wall_s
 
     @property

@@ -51,7 +51,7 @@ def check_log(path: Path, report: FuzzReport) -> None:
     if not path.exists():
         return
     with path.open(newline="", encoding="utf-8") as f:
-        rows = csv.reader(line for line in f if not line.startswith("#"))
+        rows = csv.reader(f)   # a plain CSV: the metadata is in the .meta.txt sidecar
         header = next(rows, None)
         if header is None:
             return

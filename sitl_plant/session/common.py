@@ -54,6 +54,8 @@ class SessionConfig:
     """(name, value) pairs applied at boot, read-only parameters included (``--param``)."""
     signing_key: SigningKey | None = None
     """MAVLink 2 signing key (``--signing-key-file``); MAV_SIGN_CFG says whether it is required."""
+    lockstep: bool = False
+    """Simulated time advances only with the client's stamps (``--lockstep``, lockstep.py)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +68,8 @@ class LogStatus:
     sp_rx_t_s: float
     sp_rx_count: int
     sp_rejected_count: int
+    lockstep_timeouts: int = 0
+    """Lockstep waits that ran out of wall time so far (0 without lockstep)."""
 
 
 @dataclass

@@ -102,6 +102,17 @@ class Links:
             for msg_id in due:
                 self.send(link, telemetry.BUILDERS[msg_id](shot))
 
+    def send_snapshot(self, link: Link, msg_ids: list[int], shot: Snapshot) -> None:
+        """Send ``msg_ids`` on ``link`` now, built from ``shot``, outside the stream schedule."""
+        for msg_id in msg_ids:
+            self.send(link, telemetry.BUILDERS[msg_id](shot))
+
+    def send_all_streams(self, shot: Snapshot) -> None:
+        """One of every message streamed on each link, from ``shot``; the schedules are left as
+        they are (a lockstep plant standing still repeats itself this way)."""
+        for link in self._links.values():
+            self.send_snapshot(link, link.schedule.active(), shot)
+
     def on_heartbeat(self, message: Message, link: Link, now: float) -> None:
         """A ground station's heartbeat opens ``link`` to STATUSTEXT."""
         if message.type == mavlink.MAV_TYPE_GCS:

@@ -106,9 +106,19 @@ class OffboardTracker:
         setpoint, or None if it was rejected."""
         setpoint, alive, reason = parse_setpoint(message)
         if setpoint is None:
-            self._counters.setpoints_rejected += 1
-            self._warn(now, f"Offboard setpoint rejected: {reason}")
+            self.reject(reason, now)
             return None
+        self.accept(setpoint, alive, now)
+        return setpoint
+
+    def reject(self, reason: str, now: float) -> None:
+        """Count a setpoint that failed its checks (and say so, at most once a second)."""
+        self._counters.setpoints_rejected += 1
+        self._warn(now, f"Offboard setpoint rejected: {reason}")
+
+    def accept(self, setpoint: AttitudeSetpoint, alive: bool, now: float) -> None:
+        """Record a checked setpoint as received at sim time ``now`` (s); ``alive``: it is a
+        sign of life (it carries thrust)."""
         self._counters.setpoints_accepted += 1
         self.sp_rx_t_s = now
         self.setpoint = setpoint
@@ -117,7 +127,6 @@ class OffboardTracker:
             if last is None or now - last > self._config.signal_max_gap_s:
                 self._signal_start_s = now
             self.last_sign_of_life_s = now
-        return setpoint
 
     def on_unsupported_setpoint(self, message: Message, link: Link, now: float) -> None:
         """Position/velocity/acceleration setpoints: not flown here (PX4 would); said once a second."""

@@ -9,10 +9,15 @@ all run on the same simulated clock. Its own rules:
 * Messages with a target are filtered on target system/component (0 = broadcast).
 * A link answers the first sender of a valid frame (``links.py``). TIMESYNC requests are answered with sim time;
   MISSION_REQUEST_LIST with an empty list (no missions, fences or rally points here).
+* With ``config.lockstep`` the client's stamps decide which setpoint is flown and how far time
+  may run (``lockstep.py``): ``now`` is capped there, and reaching it sends the tick's
+  telemetry and marker. The wall-clock parts are the server's: it calls
+  :meth:`PlantSession.lockstep_timeout` and :meth:`PlantSession.lockstep_announce`.
 """
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Callable, Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -27,9 +32,11 @@ from sitl_plant.session.common import (COMPONENT_ID, Address, Datagram, LogStatu
                                            Message, SessionConfig, SessionCounters, vec)
 from sitl_plant.session.failures import SensorFailures
 from sitl_plant.session.links import Link, Links
-from sitl_plant.session.offboard import OffboardTracker
+from sitl_plant.session.lockstep import STAMP_NAME, Lockstep, LockstepState, ms
+from sitl_plant.session.offboard import AttitudeSetpoint, OffboardTracker, parse_setpoint
 from sitl_plant.session.parameters import ParameterService, ScenarioLoader, WindBuilder
 from sitl_plant.session.signing import Signing
+from sitl_plant.streams import ATTITUDE, LOCAL_POSITION_NED
 from sitl_plant.telemetry import Snapshot
 
 if TYPE_CHECKING:
@@ -88,6 +95,8 @@ class PlantSession:
                                        config, self.counters, self.snapshot)
         self.param_service = ParameterService(self.params, plant, self.links, names,
                                               scenario_loader, wind_builder)
+        self.lockstep: Lockstep | None = Lockstep(start) if config.lockstep else None
+        """The lockstep state (``--lockstep``), None without lockstep."""
         ps = self.param_service
         #: msg id -> (filtered on target system/component, handler)
         self._handlers: dict[int, tuple[bool, Handler]] = {
@@ -105,6 +114,7 @@ class PlantSession:
             mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT:
                 (True, self.offboard.on_unsupported_setpoint),
             mavlink.MAVLINK_MSG_ID_SETUP_SIGNING: (False, self._on_setup_signing),
+            mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT: (False, self._on_named_value_int),
         }
 
         self.plant.command_motors_off()
@@ -118,6 +128,7 @@ class PlantSession:
         Whatever fell due before ``now`` (a loss timeout, a stream slot) runs first, so events
         keep their simulated order even when the timer has not fired yet.
         """
+        now = self._lockstep_cap(now)
         self.handle_timer(now)
         state = self.links[link]
         self.counters.datagrams_received += 1
@@ -143,7 +154,11 @@ class PlantSession:
         at 10x is 10 ms of flight) still streams at the configured rates. A call more than
         ``config.max_catch_up_s`` late skips the missed deadlines instead (counted in
         ``counters.late_timers``), as an overloaded PX4 would.
+
+        In lockstep ``now`` is capped at the time a stamp allowed; reaching it sends the tick
+        (:meth:`_lockstep_reached`).
         """
+        now = self._lockstep_cap(now)
         if now - self._earliest_deadline() > self.config.max_catch_up_s:
             self.counters.late_timers += 1
             self._run_deadline(now)
@@ -155,12 +170,22 @@ class PlantSession:
             self._run_deadline(t)
         self._advance(now)
         self.commander.supervise(now)
+        ls = self.lockstep
+        if ls is not None and ls.state is LockstepState.RUNNING and now >= ls.limit_s:
+            self._lockstep_reached(now)
 
     def get_timer(self) -> float:
-        """Sim time at which :meth:`handle_timer` must run next."""
+        """Sim time at which :meth:`handle_timer` must run next (in lockstep: never past the
+        time a stamp allowed; inf while waiting for a stamp)."""
         timer = self._earliest_deadline()
         loss = self.commander.offboard_loss_deadline_s()
-        return timer if loss is None else min(timer, loss)
+        timer = timer if loss is None else min(timer, loss)
+        ls = self.lockstep
+        if ls is None or not ls.engaged:
+            return timer
+        if ls.holding:
+            return timer if timer <= self._now else math.inf
+        return min(timer, ls.limit_s)
 
     def datagrams_to_send(self, now: float) -> list[Datagram]:
         """(link, address, bytes) to send now; empties the outbox."""
@@ -234,7 +259,8 @@ class PlantSession:
         commander = self.commander
         return LogStatus(commander.mode.px4_name, commander.armed, commander.failsafe,
                          self.offboard.sp_rx_t_s, self.counters.setpoints_accepted,
-                         self.counters.setpoints_rejected)
+                         self.counters.setpoints_rejected,
+                         self.lockstep.counters.timeouts if self.lockstep else 0)
 
     def snapshot(self) -> Snapshot:
         """Telemetry view of the vehicle now."""
@@ -341,9 +367,71 @@ class PlantSession:
         return ok
 
     def _on_set_attitude_target(self, message: Message, link: Link, now: float) -> None:
-        setpoint = self.offboard.on_set_attitude_target(message, now)
-        if setpoint is not None:
-            self.commander.on_setpoint(setpoint)
+        lockstep = self.lockstep
+        if lockstep is None or not lockstep.engaged:
+            setpoint = self.offboard.on_set_attitude_target(message, now)
+            if setpoint is not None:
+                self.commander.on_setpoint(setpoint)
+            return
+        setpoint, alive, reason = parse_setpoint(message)
+        if setpoint is None:
+            self.offboard.reject(reason, now)
+        elif lockstep.offer(setpoint, alive):
+            self._fly(setpoint, alive, now)
+
+    def _fly(self, setpoint: AttitudeSetpoint, alive: bool, now: float) -> None:
+        self.offboard.accept(setpoint, alive, now)
+        self.commander.on_setpoint(setpoint)
+
+    # ------------------------------------------------------------------ lockstep
+
+    def _on_named_value_int(self, message: Message, link: Link, now: float) -> None:
+        """A lockstep stamp (name LOCKSTEP): fly the step's setpoint, let time run to its value."""
+        if self.lockstep is None or message.name != STAMP_NAME:
+            return
+        accepted, chosen = self.lockstep.on_stamp(int(message.time_boot_ms), int(message.value),
+                                                  now, link.name, self.offboard.setpoint)
+        if accepted and chosen is not None:
+            self._fly(chosen[0], chosen[1], now)
+
+    def _lockstep_cap(self, now: float) -> float:
+        """``now`` as far as lockstep lets time run (the session's time while it waits)."""
+        ls = self.lockstep
+        if ls is None or not ls.engaged:
+            return now
+        return min(now, ls.limit_s if ls.state is LockstepState.RUNNING else self._now)
+
+    def _lockstep_reached(self, now: float) -> None:
+        """Time has run to the lockstep limit ``now``: send the tick's position and attitude,
+        then the marker, on the stamp's link; wait for the next stamp."""
+        lockstep = self.lockstep
+        assert lockstep is not None
+        lockstep.reached()
+        link = self.links[lockstep.link or "offboard"]
+        self.links.send_snapshot(link, [ATTITUDE, LOCAL_POSITION_NED], self.snapshot())
+        self.links.send(link, self._marker(now))
+
+    def lockstep_timeout(self, now: float) -> None:
+        """No stamp within the wall timeout: run free (the latest setpoint is flown), say so."""
+        lockstep = self.lockstep
+        assert lockstep is not None
+        latest = lockstep.on_timeout()
+        if latest is not None:
+            self._fly(latest[0], latest[1], now)
+        self.links.statustext(mavlink.MAV_SEVERITY_WARNING,
+                              "Lockstep: no step from the client in time, running free")
+
+    def lockstep_announce(self, now: float) -> None:
+        """While time stands still: every streamed message of this instant on both links, and
+        the marker, so that clients find the vehicle and see where it stands."""
+        self.links.send_all_streams(self.snapshot())
+        for link in self.links:
+            self.links.send(link, self._marker(now))
+
+    def _marker(self, now: float) -> Message:
+        assert self.lockstep is not None
+        return mavlink.MAVLink_named_value_int_message(
+            ms(now) & 0xFFFFFFFF, STAMP_NAME.encode(), self.lockstep.counters.timeouts)
 
     def _on_mission_request_list(self, message: Message, link: Link, now: float) -> None:
         """No missions, fences or rally points here: an empty list, so ground stations move on."""

@@ -219,6 +219,16 @@ class GroundStation:
         assert results, "no COMMAND_ACK for DO_SET_MODE"
         return results[-1]
 
+    def set_param_float(self, name: str, value: float, timeout_s: float = 3.0) -> None:
+        """PARAM_SET of a REAL32 parameter (sent until the vehicle is heard)."""
+        m = self.mavlink
+        deadline = time.monotonic() + timeout_s
+        while self.vehicle is None and time.monotonic() < deadline:
+            self._pump(0.05)
+        self._send(m.MAVLink_param_set_message(1, 1, name.encode(), value,
+                                               m.MAV_PARAM_TYPE_REAL32))
+        self._pump(0.2)
+
     def close(self) -> None:
         self.sock.close()
 

@@ -3,6 +3,7 @@ arms: checked against a live plant, which must never see an arm command."""
 
 import asyncio
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -15,7 +16,9 @@ CASES = [
     ("mission.plan", '{"fileType": "Plan", "mission": {"plannedHomePosition": [47.4, 8.5, 488],'
                      ' "items": [{"type": "SimpleItem", "command": 84, "frame": 3,'
                      ' "params": [0, 0, 0, 0, 47.4, 8.5, 5]}]}}', "--mission",
-     "mission.items[0]: command 84 is not supported"),
+     "mission.items[0]: command 84 (NAV_VTOL_TAKEOFF) is not supported"),
+    ("square.plan", (Path(__file__).parent / "data" / "plans" / "simple_square.plan").read_text(),
+     "--mission", "is outside the configured geofence box"),
     ("app.toml", "[safety]\nsetpoint_timeout_s = -0.5\n", "--config",
      "config app.toml: safety.setpoint_timeout_s: must be > 0"),
     ("app.toml", "[controller.mpc]\nhorizon_steps = 'long'\n", "--config",

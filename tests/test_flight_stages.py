@@ -108,6 +108,15 @@ def test_someone_else_changing_the_mode_makes_it_yield_without_commanding():
     assert m.stage == "done"
 
 
+def test_a_vehicle_failsafe_is_named_as_such():
+    m = machine()
+    to_climb(m)
+    actions = m.check(obs(2.0, mode="POSCTL", failsafe=True))
+    assert kinds(actions) == [Yield, Event] and "failsafe" in actions[1].text
+    assert m.stage == "yielded"
+    assert m.outcome == "yielded: vehicle failsafe, PX4 switched to POSCTL"
+
+
 def test_leaving_the_geofence_aborts_to_hold_then_lands():
     m = machine()
     to_climb(m)

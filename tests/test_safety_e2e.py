@@ -11,7 +11,8 @@ from companion.evaluation.logs import read_flight_log
 from companion.flight.mission import load_mission
 from companion.link.plant_process import PlantProcess
 from conftest import (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND, SPEED, GroundStation, RecordingUI,
-                      UdpSniffer, fast_config, fly_on_plant, modes_after, read_truth)
+                      UdpSniffer, fast_config, fly_on_plant, modes_after, read_truth,
+                      takeoff_point)
 
 SET_ATTITUDE_TARGET = 82
 
@@ -45,6 +46,34 @@ def test_ground_station_mode_switch_makes_the_companion_yield(tmp_path):
     # ... and stopped sending within a heartbeat period plus margin (1 Hz vehicle time).
     late = truth["sp_rx_count"][truth["t_s"] > t_switch + 1.6]
     assert late.size and np.all(late == late[0])
+    assert truth["landed"][-1] == 1 and truth["armed"][-1] == 0 and summary.landed
+
+
+def test_a_vehicle_failsafe_is_reported_as_a_failsafe(tmp_path):
+    # COM_OF_LOSS_T of 20 ms: the gaps between setpoints (50 ms at 20 Hz) start PX4's
+    # offboard-loss failsafe, POSCTL without RC: the plant's HEARTBEAT says CRITICAL.
+    async def side(plant, ui):
+        await ui.when(lambda s: s.phase == "mission" and s.mission_t_s > 1.0)
+        gcs = GroundStation(plant.gcs_port)
+        try:
+            await asyncio.to_thread(gcs.set_param_float, "COM_OF_LOSS_T", 0.02)
+        finally:
+            gcs.close()
+
+    summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, mission="hover", side=side))
+    assert summary.outcome.startswith("yielded: vehicle failsafe, PX4 switched to POSCTL"), \
+        summary.outcome
+    assert any("vehicle failsafe" in e for e in summary.events)
+    truth = read_truth(plant.log_path)
+    # PX4 would leave the failsafe if setpoints came back: once the companion has seen the
+    # heartbeat (1 Hz) it sends nothing more, and the vehicle stays in POSCTL until disarmed.
+    onset = _first(truth, truth["failsafe"] == 1)
+    t_onset = truth["t_s"][onset]
+    assert modes_after(truth, t_onset)[0] == "POSCTL"
+    after = (truth["t_s"] > t_onset + 1.6)
+    late = truth["sp_rx_count"][after]
+    assert late.size and np.all(late == late[0])
+    assert not np.any(after & (truth["armed"] > 0.5) & (truth["mode"] != "POSCTL"))
     assert truth["landed"][-1] == 1 and truth["armed"][-1] == 0 and summary.landed
 
 
@@ -135,12 +164,18 @@ def test_vehicle_vanishing_stops_the_stream_and_the_companion_reattaches(tmp_pat
 
 
 def test_leaving_the_geofence_aborts_to_hold(tmp_path):
-    config = fast_config(geofence={"down_m": [-1.2, 1.0]})
-    summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, mission="hover", config=config))
-    assert summary.outcome == "aborted: geofence breach"
+    # Every waypoint is inside the box (a mission that is not is refused before arming); the
+    # breeze from the west pushes the plain MPC 0.1-0.2 m east of its reference, out of it.
+    config = fast_config(geofence={"east_m": [-50.0, 0.05]})
+    summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, mission="hover", config=config,
+                                                 scenario="breeze"))
+    assert summary.outcome == "aborted: geofence breach", summary.events
     truth = read_truth(plant.log_path)
     offboard = _first(truth, truth["mode"] == "OFFBOARD")
     t_off = truth["t_s"][offboard]
     assert modes_after(truth, t_off)[:3] == ["OFFBOARD", "AUTO.LOITER", "AUTO.LAND"]
-    assert -truth["pos_d_m"].min() < 1.8          # stopped well below the 2 m start
+    breach = _first(truth, (truth["pos_e_m"] - takeoff_point(truth)[1] > 0.05)
+                    & (truth["mode"] == "OFFBOARD"))
+    left = _first(truth, (truth["t_s"] > t_off) & (truth["mode"] == "AUTO.LOITER"))
+    assert 0.0 < truth["t_s"][left] - truth["t_s"][breach] < 0.5   # held within a few steps
     assert truth["landed"][-1] == 1 and truth["armed"][-1] == 0

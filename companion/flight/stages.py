@@ -51,6 +51,9 @@ class Observation:
     """The last OFFBOARD request: "none", "pending", "done" or "failed: <why>"."""
     command_busy: bool = False
     """A link command (land, disarm, closing the stream) is still under way."""
+    failsafe: bool = False
+    """The vehicle reports a failsafe: HEARTBEAT system status CRITICAL or EMERGENCY while armed
+    (PX4 sets CRITICAL while `vehicle_status.failsafe`)."""
 
 
 # Actions the runner carries out, in order ----------------------------------------------------
@@ -255,10 +258,16 @@ class StageMachine:
                                               f"({self.stage}); ending, vehicle in {obs.mode}"))
             self.set_stage("done", None, t)
         elif self.stage in OFFBOARD_STAGES and self.offboard_confirmed and obs.mode != "OFFBOARD":
-            self._emit(Yield(f"mode switched to {obs.mode}"),
-                       Event(f"mode switched to {obs.mode} by someone else: stopped commanding, "
-                             "yielding"))
-            self.outcome = f"yielded: mode switched to {obs.mode} by another client"
+            if obs.failsafe:
+                self._emit(Yield(f"vehicle failsafe: {obs.mode}"),
+                           Event(f"vehicle failsafe: PX4 switched to {obs.mode} (system status "
+                                 "critical): stopped commanding, yielding to PX4"))
+                self.outcome = f"yielded: vehicle failsafe, PX4 switched to {obs.mode}"
+            else:
+                self._emit(Yield(f"mode switched to {obs.mode}"),
+                           Event(f"mode switched to {obs.mode} by someone else: stopped "
+                                 "commanding, yielding"))
+                self.outcome = f"yielded: mode switched to {obs.mode} by another client"
             self.set_stage("yielded", "abort", t)
         elif self.stage in OFFBOARD_STAGES:
             rel = np.asarray(obs.pos_ned_m) - self.origin

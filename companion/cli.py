@@ -22,6 +22,8 @@ SUBCOMMANDS = {
                  "fly attitude/thrust steps, fit the attitude loop, write a vehicle TOML"),
     "plot": ("companion.evaluation.plot", "main", "plot a flight log (PNG) and print step-response figures"),
     "evaluate": ("companion.evaluation.evaluate", "main", "fly controllers x wind scenarios and compare"),
+    "campaign": ("companion.evaluation.campaign", "main",
+                 "fly a grid of flights on Ray or a local pool, resumably; report statistics"),
     "bench": ("companion.evaluation.bench", "main", "controller solve-time benchmark"),
     "robustness": ("companion.evaluation.robustness", "main",
                    "identify and fly vehicles slower/faster than PX4 SITL's, with extra delay"),

@@ -102,11 +102,30 @@ class FlightSpec:
     speed_factor: float
     purpose: str = "main"
     """"main", "repeat" (same flight again: reproducibility) or "speed-1" (faithfulness)."""
+    wind_level: float = 1.0
+    """Scale on the scenario's wind (forces, air velocities, turbulence intensities; 1 = as the
+    scenario has it): companion.evaluation.wind_levels."""
+    airframe: str = ""
+    """Name of the airframe flown ("" = the case's own vehicle)."""
+    plant_args: tuple[str, ...] = ()
+    """The airframe's plant arguments (``--param NAME=VALUE``, ``--vehicle FILE``), after the
+    case's own ``plant_params`` (so they override them)."""
+    lockstep: bool = False
+    """Run the plant in lockstep with the companion (simulated time waits for its steps)."""
+    case_def: Case | None = None
+    """A case that is not one of CASES (a campaign's own); None = ``CASES[case]``."""
+
+    @property
+    def definition(self) -> Case:
+        """The case flown: ``case_def`` or ``CASES[case]``."""
+        return self.case_def if self.case_def is not None else CASES[self.case]
 
     @property
     def run_id(self) -> str:
         suffix = "" if self.purpose == "main" else f"--{self.purpose}"
-        return f"{self.case}--{self.controller}--seed{self.seed}{suffix}"
+        level = "" if self.wind_level == 1.0 else f"--wind{self.wind_level:g}"
+        airframe = f"--{self.airframe}" if self.airframe else ""
+        return f"{self.case}{level}{airframe}--{self.controller}--seed{self.seed}{suffix}"
 
     def command(self) -> str:
         """The command that flies (and reports) this flight alone."""

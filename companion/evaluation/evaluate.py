@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import os
 import struct
 import sys
@@ -45,6 +46,8 @@ __all__ = [
     "plan_flights",
     "run_flight",
     "run_flights",
+    "plant_scenario",
+    "simulated_s",
     "measure",
     "main",
 ]
@@ -321,24 +324,48 @@ class WindAtStep:
         return any(t.endswith(f"scenario: {self.scenario}") for t in self.gcs.statustexts)
 
 
+def plant_scenario(spec: FlightSpec, scenario_dir: Path) -> str:
+    """The plant's ``--scenario`` for ``spec``: the case's scenario, or at a wind level other
+    than 1 a scaled copy written to ``scenario_dir`` (companion.evaluation.wind_levels)."""
+    case = spec.definition
+    if spec.wind_level == 1.0:
+        return case.scenario
+    if case.paper:
+        raise ValueError(f"case {case.name}: its wind is applied at the step by SIM_WIND_SCEN, "
+                         f"which loads only the bundled scenario: no wind level but 1")
+    from companion.evaluation.wind_levels import write_scaled_scenario
+    return str(write_scaled_scenario(case.scenario, spec.wind_level,
+                                     scenario_dir / f"{spec.run_id}.scenario.toml"))
+
+
+def _lockstep_kwargs(spec: FlightSpec) -> dict:
+    """``lockstep=True`` for PlantProcess and FlightOptions when the spec asks for it (and
+    nothing otherwise, so a build without lockstep flies every other spec as before)."""
+    return {"lockstep": True} if spec.lockstep else {}
+
+
 async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
     """Fly one flight over the full link; returns the companion's FlightSummary as a dict.
 
     Paper cases start the plant calm and apply their wind at the step (see :class:`WindAtStep`);
-    the other cases fly in their wind from the plant's start.
+    the other cases fly in their wind from the plant's start. The plant gets the case's own
+    parameters, then the airframe's (``spec.plant_args``), and the scenario scaled by
+    ``spec.wind_level``.
     """
     from companion.flight import runner as flight_mod
     from companion.link.plant_process import PlantProcess
     from companion.control.tuning import load_tuning
 
-    case = CASES[spec.case]
+    case = spec.definition
     tuning = load_tuning(case.profile)
     at_step = case.paper
-    async with PlantProcess(scenario="calm" if at_step else case.scenario,
+    scenario = "calm" if at_step else plant_scenario(spec, truth_log.parent)
+    async with PlantProcess(scenario=scenario,
                             speed_factor=spec.speed_factor, seed=spec.seed, log_path=truth_log,
                             extra_args=["--log-rate-hz", f"{TRUTH_LOG_RATE_HZ:g}",
-                                        *(a for p in case.plant_params for a in ("--param", p))]
-                            ) as plant:
+                                        *(a for p in case.plant_params for a in ("--param", p)),
+                                        *spec.plant_args],
+                            **_lockstep_kwargs(spec)) as plant:
         gcs = await GroundStation.open(plant.gcs_port, plant.plant_gcs_port)
         ui = WindAtStep(gcs, case.scenario) if at_step else None
         try:
@@ -346,7 +373,10 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
                 connect_url=plant.connect_url, mission=case_mission(case.mission),
                 controller=spec.controller, tuning=tuning, log_path=flight_log,
                 clock="vehicle", comments=(("scenario", case.scenario), ("seed", str(spec.seed)),
-                                           ("case", case.name)))
+                                           ("case", case.name),
+                                           ("wind_level", f"{spec.wind_level:g}"),
+                                           ("airframe", spec.airframe or "case")),
+                **_lockstep_kwargs(spec))
             summary = await flight_mod.fly(options, ui=ui)
             await asyncio.sleep(0.05)
         finally:
@@ -375,6 +405,34 @@ def _fly_and_measure(spec: FlightSpec, flight_log: Path, truth_log: Path
     return outcome, summary, measure(flight_log, truth_log)
 
 
+def _cpu_s() -> float:
+    """CPU seconds (user + system) of this process and of its children it has waited for (the
+    plant: PlantProcess waits for it; MAVSDK runs in-process)."""
+    import resource
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def simulated_s(truth_log: str | Path) -> float:
+    """Simulated seconds a plant ran: the ``t_s`` of its ground-truth log's last row (NaN if
+    there is no such row). Reads only the file's tail."""
+    try:
+        with open(truth_log, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 65536))
+            lines = f.read().decode(errors="replace").splitlines()
+    except OSError:
+        return float("nan")
+    for line in reversed(lines):
+        head = line.split(",", 1)[0].strip()
+        try:
+            return float(head)
+        except ValueError:
+            continue
+    return float("nan")
+
+
 def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> FlightResult:
     """Fly one flight and measure it (in this process). Never raises: errors become outcomes.
 
@@ -384,12 +442,24 @@ def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> Fl
     with the same seed; the outcomes of the failed attempts stay in ``summary["retried"]`` and the
     report lists them. (An unattended benchmark on a shared machine must survive one bad
     moment; it must not hide a controller that cannot fly — a second failure is reported.)
+
+    ``summary`` also gets ``cpu_s`` (CPU seconds of this process and the plants it ran, over
+    every attempt: meaningful when this process flies one flight at a time, as a worker does),
+    ``sim_s`` (simulated seconds the plants ran, every attempt), ``attempts``, ``host``, and
+    ``error_log`` (a file with the traceback, when an attempt raised).
     """
+    import socket
+
     log_dir = Path(log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     flight_log = log_dir / f"{spec.run_id}.flight.csv"
     truth_log = log_dir / f"{spec.run_id}.truth.csv"
+    error_log = log_dir / f"{spec.run_id}.error.txt"
+    error_log.unlink(missing_ok=True)
     t0 = time.monotonic()
+    started_wall = time.time() - 1.0  # file times may be coarser than the clock
+    cpu0 = _cpu_s()
+    sim_s = 0.0
     failures: list[str] = []
     for attempt in range(retries + 1):
         try:
@@ -397,6 +467,11 @@ def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> Fl
         except Exception as exc:  # the evaluation goes on; the report shows the failure
             outcome = "error: " + traceback.format_exception_only(type(exc), exc)[-1].strip()
             summary, figures = {}, {}
+            with open(error_log, "a") as f:
+                f.write(f"attempt {attempt + 1}: {spec.run_id}\n{traceback.format_exc()}\n")
+        fresh = truth_log.exists() and truth_log.stat().st_mtime >= started_wall
+        sim = simulated_s(truth_log) if fresh else float("nan")  # not a stale file's
+        sim_s += sim if math.isfinite(sim) else 0.0
         degraded = bool(figures.get("timing_degraded", 0.0))
         if (outcome == "landed" and not degraded) or attempt == retries:
             break
@@ -405,6 +480,9 @@ def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> Fl
                         f"{figures['loop_period_ms_max']:.0f} ms, "
                         f"{100 * figures['loop_late_share']:.0f} % of the periods over 1.5x the median)")
     summary["retried"] = failures
+    summary.update(attempts=attempt + 1, cpu_s=_cpu_s() - cpu0, sim_s=sim_s,
+                   host=socket.gethostname(),
+                   error_log=str(error_log) if error_log.exists() else "")
     return FlightResult(spec, outcome, time.monotonic() - t0, figures, str(flight_log),
                         str(truth_log), summary)
 
@@ -469,7 +547,8 @@ def plan_flights(cases: Sequence[str], controllers: Sequence[str], seeds: Sequen
 
 def _expected_wall_s(spec: FlightSpec) -> float:
     """Rough wall time of a flight (for scheduling the longest first)."""
-    sim_s = {"step": 21.0, "hover": 12.0 + HOVER_S, "waypoints": 41.0}[CASES[spec.case].kind]
+    sim_s = {"step": 21.0, "hover": 12.0 + HOVER_S, "waypoints": 41.0}.get(
+        spec.definition.kind, 30.0)
     return sim_s / spec.speed_factor
 
 

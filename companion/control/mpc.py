@@ -272,6 +272,10 @@ class MpcController:
         self._attitude = np.zeros(2)
         """Roll and pitch (rad) as of when the next setpoint takes effect (attitude model)."""
         self._last_solution: tuple[np.ndarray, np.ndarray] | None = None
+        self.qp_inputs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        """The last step's QP data in the model frame: the state carried over the latency (with
+        the attitude, if modelled), the state and input targets (N+1 rows) and the disturbance
+        (m/s^2); for the bench's plain-QP reference."""
         self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._l.size))
 
     def _warm_start_from_last_solution(self) -> None:
@@ -311,6 +315,7 @@ class MpcController:
             x_s = np.hstack([x_s, u_s[:, :2]])     # at rest the attitude is its setpoint
         disturbance = d.copy() if self._observer is not None else None
         lo, hi = first_move_bounds(u_prev, self.tuning)
+        self.qp_inputs = (x, x_s, u_s, d)
         self._set_vectors(x, (lo, hi), x_s, u_s, d)
         try:
             res = self._solve()

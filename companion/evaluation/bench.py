@@ -23,6 +23,8 @@ import time
 import numpy as np
 
 from companion.control.factory import make_controller
+from companion.control.mpc import MpcController
+from companion.evaluation.plain_qp import PlainQp
 from companion.flight.mission import stage_means
 from companion.control.model import LinearModel, linear_model, step as model_step
 from companion.control.tuning import Tuning, TuningError, load_tuning
@@ -111,15 +113,31 @@ def closed_loop_times(tuning: Tuning, name: str, steps: int, seed: int = 0, scen
     """Time ``steps`` closed-loop controller steps on the delayed linear plant; returns the figures
     of one configuration."""
     controller = make_controller(name, tuning)
+    plain = PlainQp(controller) if isinstance(controller, MpcController) else None
     times, iterations, fallbacks, statuses = [], [], 0, {}
+    plain_times, plain_iterations = [], []
     for _, _, _, out, seconds in fly_closed_loop(controller, tuning, steps, seed, scenario):
         times.append(seconds)
         iterations.append(out.iterations)
         fallbacks += out.fallback
         statuses[out.status] = statuses.get(out.status, 0) + 1
+        if plain is not None and controller.qp_inputs is not None:
+            t0 = time.perf_counter()
+            _, plain_iter = plain.solve(*controller.qp_inputs)
+            plain_times.append(time.perf_counter() - t0)
+            plain_iterations.append(plain_iter)
     ms = np.array(times) * 1e3
     it = np.array(iterations)
-    return {
+    reference = {}
+    if plain_times:
+        plain_ms = np.array(plain_times) * 1e3
+        reference = {"plain_p50_ms": float(np.percentile(plain_ms, 50)),
+                     "plain_p99_ms": float(np.percentile(plain_ms, 99)),
+                     "plain_iter_p50": float(np.percentile(plain_iterations, 50)),
+                     "plain_variables": plain.variable_count,
+                     "plain_constraints": plain.constraint_count,
+                     "p99_over_plain": float(np.percentile(ms, 99) / np.percentile(plain_ms, 99))}
+    return {**reference,
         "steps": steps, "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(ms.max()), "mean_ms": float(ms.mean()), "iter_p50": float(np.percentile(it, 50)),
         "iter_p99": float(np.percentile(it, 99)), "iter_max": int(it.max()), "fallbacks": int(fallbacks),
@@ -290,6 +308,11 @@ def main(argv: list[str] | None = None) -> int:
               f"{row['terminal_facets'] or 0:6d} {row['p50_ms']:8.3f} {row['p99_ms']:8.3f} "
               f"{row['max_ms']:8.3f} {row['iter_p50']:8.0f} {row['iter_p99']:8.0f} {row['fallbacks']:8d}",
               flush=True)
+        if "plain_p99_ms" in row:
+            print(f"{'':8s} {'  plain QP, same model':24s} {n:4d} {row['plain_variables']:5d} "
+                  f"{row['plain_constraints']:5d} {0:6d} {row['plain_p50_ms']:8.3f} "
+                  f"{row['plain_p99_ms']:8.3f} {'':8s} {row['plain_iter_p50']:8.0f} {'':8s} "
+                  f"{'':8s}  full/plain p99 {row['p99_over_plain']:.2f}", flush=True)
     load_end = os.getloadavg()
     jitter.append(machine_jitter())
     print(f"load average at the end {load_end[0]:.2f} {load_end[1]:.2f} {load_end[2]:.2f}; {_jitter_line(jitter[1])}")

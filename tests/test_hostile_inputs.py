@@ -73,20 +73,60 @@ def _plan_item(command, params):
             "autoContinue": True, "doJumpId": 1}
 
 
+FENCE_SECTIONS = st.one_of(
+    ODD_VALUES,
+    st.fixed_dictionaries({"polygons": st.lists(st.fixed_dictionaries({
+        "inclusion": ODD_VALUES, "polygon": st.lists(st.lists(HOSTILE_FLOATS, max_size=3),
+                                                     max_size=5)}), max_size=2),
+        "circles": st.lists(st.fixed_dictionaries({
+            "inclusion": ODD_VALUES, "circle": st.fixed_dictionaries({
+                "center": st.lists(HOSTILE_FLOATS, max_size=3), "radius": ODD_VALUES})}),
+            max_size=2)}))
+RALLY_SECTIONS = st.one_of(ODD_VALUES, st.fixed_dictionaries({
+    "points": st.lists(st.lists(HOSTILE_FLOATS, max_size=4), max_size=3)}))
+
+
 @SETTINGS
-@given(items=st.lists(st.tuples(st.sampled_from([16, 22, 21, 20, 178, 99]),
+@given(items=st.lists(st.tuples(st.sampled_from([16, 19, 22, 21, 20, 178, 99]),
                                 st.lists(ODD_VALUES, min_size=7, max_size=7)), max_size=4),
-       home=st.lists(HOSTILE_FLOATS, min_size=3, max_size=3), hover=ODD_VALUES)
-def test_generated_qgc_plans_load_bounded_or_are_refused(tmp_path_factory, items, home, hover):
+       home=st.lists(HOSTILE_FLOATS, min_size=3, max_size=3), hover=ODD_VALUES,
+       fence=FENCE_SECTIONS, rally=RALLY_SECTIONS)
+def test_generated_qgc_plans_load_bounded_or_are_refused(tmp_path_factory, items, home, hover,
+                                                         fence, rally):
     plan = {"fileType": "Plan", "version": 1, "groundStation": "QGC",
             "mission": {"version": 2, "hoverSpeed": hover, "plannedHomePosition": home,
-                        "items": [_plan_item(c, p) for c, p in items]}}
+                        "items": [_plan_item(c, p) for c, p in items]},
+            "geoFence": fence, "rallyPoints": rally}
     path = tmp_path_factory.mktemp("p") / "fuzz.plan"
     path.write_text(json.dumps(plan))  # NaN/Infinity literals included, as Python writes them
     try:
         _check_mission(load_mission(path))
     except MissionError as e:
         assert "fuzz.plan" in str(e)
+
+
+@SETTINGS
+@given(fence=FENCE_SECTIONS, rally=RALLY_SECTIONS)
+def test_generated_plan_fences_and_rally_points_load_or_are_refused(tmp_path_factory, fence,
+                                                                    rally):
+    home = [47.397742, 8.545594, 488.0]
+    items = [_plan_item(22, [0, 0, 0, None, 0, 0, 5.0]),
+             _plan_item(16, [0, 0, 0, None, 47.39780, 8.54560, 5.0]),
+             _plan_item(20, [0] * 7)]
+    plan = {"fileType": "Plan", "version": 1, "groundStation": "QGC",
+            "mission": {"version": 2, "hoverSpeed": 1.0, "plannedHomePosition": home,
+                        "items": items},
+            "geoFence": fence, "rallyPoints": rally}
+    path = tmp_path_factory.mktemp("p") / "fuzz.plan"
+    path.write_text(json.dumps(plan))
+    try:
+        mission = load_mission(path)
+    except MissionError as e:
+        assert "fuzz.plan" in str(e)
+        return
+    _check_mission(mission)
+    for n, e, d in mission.rally_ned_m:
+        assert all(math.isfinite(v) for v in (n, e, d))
 
 
 @SETTINGS

@@ -152,7 +152,9 @@ def test_offset_free_mpc_holds_its_position_in_a_steady_breeze():
     assert not any(s.startswith("fallback") for s in f.statuses), set(f.statuses)
     assert not f.diverged
     err = f.pos - START
-    assert np.abs(err).max() < 0.25  # pushed a little east before the estimate has it
+    # pushed a little east before the estimate has it: 0.257 m with the thrust-vector mapping
+    # (the model's gain exactly), 0.248 m with the Euler mapping's extra tan() gain at 17 deg
+    assert np.abs(err).max() < 0.27
     last = f.t_s >= f.t_s[-1] - 1.0
     assert np.abs(err[last]).max() < 0.03
     push = VEHICLE.drag_linear_n_per_mps * 3.0 / VEHICLE.mass_kg  # m/s^2 east

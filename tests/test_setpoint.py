@@ -12,12 +12,30 @@ def body_axes(q):
     return rotation_from_quaternion(np.array(q))
 
 
-def test_zero_yaw_is_the_plain_zyx_euler_attitude():
-    sp = attitude_setpoint(np.array([0.2, -0.1, 0.0]), 0.0, 1.0, 0.5)
-    assert sp.roll_deg == pytest.approx(math.degrees(0.2))
-    assert sp.pitch_deg == pytest.approx(math.degrees(-0.1))
+G = 9.80665
+
+
+def specific_force(sp, hover):
+    """Thrust per unit mass, NED, of a setpoint: independent of how it was made."""
+    return body_axes(sp.q_ned_frd) @ [0, 0, -1] * sp.thrust_norm / hover * G
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 45.0, -120.0])
+@pytest.mark.parametrize("u", [[0.4887, -0.4887, 0.0], [0.5, 0.5, 2.0], [-0.3, 0.1, -1.0],
+                               [0.05, 0.0, 0.0]])
+def test_the_thrust_gives_the_linear_models_acceleration_at_any_tilt(u, yaw_deg):
+    mass, hover = 1.5, 0.42
+    sp = attitude_setpoint(u, math.radians(yaw_deg), mass, hover)
+    accel = specific_force(sp, hover) + [0, 0, G]
+    roll, pitch, dc = u
+    np.testing.assert_allclose(accel, [-G * pitch, G * roll, -dc / mass], atol=1e-9)
+
+
+def test_small_tilts_are_the_euler_angles():
+    sp = attitude_setpoint(np.array([0.05, -0.03, 0.0]), 0.0, 1.0, 0.5)
+    assert sp.roll_deg == pytest.approx(math.degrees(0.05), rel=2e-3)
+    assert sp.pitch_deg == pytest.approx(math.degrees(-0.03), rel=2e-3)
     assert sp.yaw_deg == pytest.approx(0.0, abs=1e-9)
-    np.testing.assert_allclose(sp.q_ned_frd, quaternion_from_euler(0.2, -0.1, 0.0), atol=1e-12)
 
 
 def test_right_roll_puts_the_right_side_down_and_nose_down_points_thrust_north():
@@ -45,13 +63,14 @@ def test_yaw_turns_about_the_vertical_keeping_the_thrust_direction(yaw_deg):
 
 def test_thrust_norm_is_hover_scaled_and_tilt_compensated():
     mass, hover = 1.5, 0.42
-    weight = mass * 9.80665
+    weight = mass * G
     assert attitude_setpoint([0, 0, 0], 0, mass, hover).thrust_norm == pytest.approx(hover)
     assert attitude_setpoint([0, 0, 0.2 * weight], 0, mass, hover).thrust_norm == pytest.approx(1.2 * hover)
     tilted = attitude_setpoint([0.3, 0.2, 0.0], 0.7, mass, hover).thrust_norm
-    assert tilted == pytest.approx(hover / (math.cos(0.3) * math.cos(0.2)))
+    assert tilted == pytest.approx(hover * math.sqrt(1 + 0.3 ** 2 + 0.2 ** 2))
     assert attitude_setpoint([0, 0, 5 * weight], 0, mass, hover).thrust_norm == 1.0
-    assert attitude_setpoint([0, 0, -2 * weight], 0, mass, hover).thrust_norm == 0.0
+    free_fall = attitude_setpoint([0.2, 0, -2 * weight], 0.5, mass, hover)
+    assert free_fall.thrust_norm == 0.0 and free_fall.roll_deg == pytest.approx(0.0, abs=1e-9)
 
 
 @pytest.mark.parametrize("u, yaw", [([math.nan, 0, 0], 0.0), ([0, math.inf, 0], 0.0), ([0, 0, 0], math.nan),

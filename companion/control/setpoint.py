@@ -74,11 +74,14 @@ def _quaternion_from_rotation(rot: np.ndarray) -> np.ndarray:
 def attitude_setpoint(u: np.ndarray, yaw_rad: float, mass_kg: float, hover_thrust_norm: float) -> AttitudeSetpoint:
     """Convert the controller input ``u = (roll_rad, pitch_rad, dc_n)`` and a yaw setpoint.
 
-    ``roll_rad, pitch_rad`` are the model's tilt at zero heading, i.e. they define the thrust
-    direction in NED (``R(roll, pitch, 0) @ [0, 0, -1]``). For another yaw the vehicle is turned
-    about the vertical keeping that thrust direction (as PX4's thrust-to-attitude), so the
-    attitude equals ZYX ``(roll, pitch, yaw)`` exactly when ``yaw_rad = 0``.
-    ``thrust_norm = hover * (m g + dc) / (m g) / (cos roll cos pitch)``, clipped to [0, 1].
+    ``u`` is read as the linear model reads it: the acceleration it asks for, NED,
+    ``(-g pitch, g roll, -dc / m)`` m/s^2. The setpoint is the thrust vector that gives exactly
+    that acceleration against gravity, as PX4's position controller turns an acceleration into
+    attitude and thrust (``thrustToAttitude``: body z along the thrust, heading ``yaw_rad``), so
+    the model's input gain holds at any tilt and on both axes at once (ZYX Euler angles of
+    (roll, pitch) instead give tan/cos: +9 % north and +23 % east at 28 deg on both axes).
+    ``thrust_norm = hover * |specific force| / g``, clipped to [0, 1]; at or below free fall
+    (dc <= -m g) the thrust is 0 and the attitude level at ``yaw_rad``.
     Raises ValueError for non-finite input or non-positive mass / hover thrust.
     """
     u = np.asarray(u, dtype=float)
@@ -91,14 +94,15 @@ def attitude_setpoint(u: np.ndarray, yaw_rad: float, mass_kg: float, hover_thrus
     roll, pitch, dc = (float(v) for v in u)
     if abs(roll) >= math.pi / 2 or abs(pitch) >= math.pi / 2:
         raise ValueError(f"attitude_setpoint: |roll|, |pitch| must be < 90 deg, got {roll!r}, {pitch!r}")
-    tilt_rot = rotation_from_quaternion(quaternion_from_euler(roll, pitch, 0.0))
-    rot = _attitude_from_body_z(tilt_rot[:, 2], yaw_rad)
+    accel = np.array([-GRAVITY_MPS2 * pitch, GRAVITY_MPS2 * roll, -dc / mass_kg])
+    specific = accel - np.array([0.0, 0.0, GRAVITY_MPS2])     # thrust per unit mass, NED
+    lifting = specific[2] < 0.0
+    rot = _attitude_from_body_z(-specific if lifting else np.array([0.0, 0.0, 1.0]), yaw_rad)
     q = _quaternion_from_rotation(rot)
     if q[0] < 0:
         q = -q
     roll_sp, pitch_sp, yaw_sp = euler_from_rotation(rot)
-    weight = mass_kg * GRAVITY_MPS2
-    thrust = hover_thrust_norm * (weight + dc) / weight / (math.cos(roll) * math.cos(pitch))
+    thrust = hover_thrust_norm * float(np.linalg.norm(specific)) / GRAVITY_MPS2 if lifting else 0.0
     return AttitudeSetpoint(
         roll_deg=math.degrees(roll_sp), pitch_deg=math.degrees(pitch_sp), yaw_deg=math.degrees(yaw_sp),
         thrust_norm=float(min(1.0, max(0.0, thrust))), q_ned_frd=tuple(float(v) for v in q))

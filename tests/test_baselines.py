@@ -12,12 +12,15 @@ from companion.control.tuning import Tuning
 
 
 def test_acceleration_to_tilt_signs_and_tilt_limit():
+    # The input is the model's: the acceleration asked for, over g (the setpoint conversion
+    # turns it into the thrust vector)
     roll, pitch, dc = _acceleration_to_input(np.array([1.0, 0.0, 0.0]), 1.0, math.radians(45))
-    assert pitch == math.atan2(-1.0, GRAVITY_MPS2) and pitch < 0 and abs(roll) < 1e-12  # north: nose down
+    assert pitch == pytest.approx(-1.0 / GRAVITY_MPS2) and abs(roll) < 1e-12  # north: nose down
     roll, pitch, dc = _acceleration_to_input(np.array([0.0, 1.0, -2.0]), 2.0, math.radians(45))
-    assert roll > 0 and dc == 4.0  # east: right roll; up: more thrust (dc = -m a_d)
+    assert roll == pytest.approx(1.0 / GRAVITY_MPS2) and dc == 4.0  # east: right roll; up: dc = -m a_d
+    # PX4's tilt limit on the thrust direction: 20 deg at most, whatever is asked
     roll, pitch, _ = _acceleration_to_input(np.array([100.0, 0.0, 0.0]), 1.0, math.radians(20))
-    assert abs(math.degrees(-pitch) - 20.0) < 1e-9
+    assert math.degrees(math.atan(-pitch)) == pytest.approx(20.0, abs=1e-9)
 
 
 def test_pid_integrator_is_held_while_saturated():

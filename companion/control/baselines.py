@@ -178,24 +178,22 @@ def _constrain_xy(v_pos: np.ndarray, v_ff: np.ndarray, v_max: float) -> np.ndarr
 
 
 def _acceleration_to_input(acc_sp_ned: np.ndarray, mass_kg: float, tilt_max_rad: float) -> np.ndarray:
-    """PX4's acceleration control: body z from (-a_n, -a_e, g) with the tilt limited, then
-    ``(roll, pitch)`` of that body z at zero yaw and ``dc = -m a_d`` (the tilt compensation
-    is applied later by the setpoint conversion)."""
+    """PX4's acceleration control: the thrust direction (-a_n, -a_e, g) with its tilt limited
+    (``tilt_max_rad``, PX4's limitTilt), then the input that asks the setpoint conversion
+    (companion.control.setpoint, thrust vector) for the horizontal acceleration of that
+    direction: ``(a_e / g, -a_n / g, -m a_d)``."""
     body_z = np.array([-acc_sp_ned[0], -acc_sp_ned[1], GRAVITY_MPS2])
     body_z /= np.linalg.norm(body_z)
     tilt = math.acos(min(1.0, body_z[2]))
     if tilt > tilt_max_rad:
         horizontal = body_z[:2] / np.linalg.norm(body_z[:2])
         body_z = np.array([*(horizontal * math.sin(tilt_max_rad)), math.cos(tilt_max_rad)])
-    # body_z = R(roll, pitch, 0)[:, 2] = (cos roll sin pitch, -sin roll, cos roll cos pitch)
-    roll = math.asin(max(-1.0, min(1.0, -body_z[1])))
-    pitch = math.atan2(body_z[0], body_z[2])
-    return np.array([roll, pitch, -mass_kg * acc_sp_ned[2]])
+    a_n, a_e = -GRAVITY_MPS2 * body_z[:2] / body_z[2]
+    return np.array([a_e / GRAVITY_MPS2, -a_n / GRAVITY_MPS2, -mass_kg * acc_sp_ned[2]])
 
 
 def _horizontal_acceleration(u: np.ndarray, mass_kg: float) -> np.ndarray:
-    """Horizontal NED acceleration (m/s^2) that ``u`` produces with tilt-compensated thrust."""
-    roll, pitch, dc = u
-    thrust_n = (mass_kg * GRAVITY_MPS2 + dc) / (math.cos(roll) * math.cos(pitch))
-    body_z = np.array([math.cos(roll) * math.sin(pitch), -math.sin(roll)])
-    return -thrust_n * body_z / mass_kg
+    """Horizontal NED acceleration (m/s^2) that ``u`` asks for (the setpoint conversion gives
+    exactly the linear model's)."""
+    roll, pitch, _ = u
+    return GRAVITY_MPS2 * np.array([-pitch, roll])

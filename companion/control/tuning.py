@@ -99,7 +99,9 @@ class Tuning:
     vel_abs_max_mps: float = 2.0
     """|vel| bound per axis (m/s), soft."""
     tilt_abs_max_deg: float = 30.0
-    """|roll|, |pitch| bound (deg), hard."""
+    """|roll|, |pitch| input bound (deg), hard. The inputs are the linear model's: horizontal
+    acceleration / g per axis, flown through the thrust vector (companion.control.setpoint), so
+    30 deg bounds each axis to 0.52 g, a tilt of 27.6 deg on one axis and 36.5 on both."""
     dc_abs_max_n: float = 50.0
     """|dc| bound (N), hard, intersected with what the rotors can do."""
     tilt_rate_max_degps: float = 200.0

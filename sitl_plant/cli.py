@@ -1,6 +1,6 @@
 """``sitl-plant``: run the simulated PX4 vehicle (default, or ``serve``), or ``bench`` the physics.
 
-    sitl-plant [serve] [--instance I] [--speed-factor K] [--scenario NAME|FILE] ...
+    sitl-plant [serve] [--instance I] [--speed-factor K] [--scenario NAME|FILE] [--wind-scale K] ...
     sitl-plant bench [...]            # sitl_plant.bench (physics benchmark, step responses)
     sitl-plant probe [--port P] ...   # sitl_plant.probe (attitude steps against any PX4 vehicle)
 """
@@ -75,6 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="calm", metavar="NAME|FILE",
                    help="wind scenario: a bundled name (calm, breeze, paper-constant, paper-gust, "
                         "paper-gaussian, dryden-light, dryden-moderate) or a TOML file (default calm)")
+    p.add_argument("--wind-scale", type=float, default=1.0, metavar="K",
+                   help="multiply every magnitude of the wind of every scenario loaded (--scenario "
+                        "and any bundled one SIM_WIND_SCEN switches in) by K, 0..10: force and "
+                        "air-velocity vectors, Gaussian sigmas and means, Dryden W20 and "
+                        "sigma_horizontal_mps; times, directions and filter settings kept. Winds "
+                        "set through SIM_WIND_* parameters are values, not scaled (default 1; "
+                        "recorded in the --log sidecar)")
     p.add_argument("--vehicle", default=None, metavar="FILE",
                    help="vehicle TOML file (default: bundled PX4 SIH quadx)")
     p.add_argument("--home", type=_home, default=Home(47.397742, 8.545594, 488.0),
@@ -129,6 +136,7 @@ def _options(args: argparse.Namespace):
                else args.lockstep_timeout_s)
     return ServerOptions(
         instance=args.instance, speed_factor=args.speed_factor, scenario=args.scenario,
+        wind_scale=args.wind_scale,
         vehicle=args.vehicle, home=args.home, seed=args.seed, log_path=args.log,
         log_rate_hz=args.log_rate_hz, bind=args.bind,
         offboard_local_port=args.offboard_local_port,

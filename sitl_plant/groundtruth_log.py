@@ -3,8 +3,9 @@
 A plain CSV (PlotJuggler, pandas and spreadsheets read it without options): one header row,
 then one row per physics step (or every k-th with ``log_rate_hz``); the columns are listed in
 docs/plant-server.md#ground-truth-log. The metadata (``key: value`` lines: format, scenario,
-seed, ..., units) goes to the sidecar ``<log>.meta.txt`` (:func:`meta_path`). The writer only
-formats and writes; the server decides when to flush (at least once a second) and closes both.
+wind_scale, seed, ..., units) goes to the sidecar ``<log>.meta.txt`` (:func:`meta_path`). The
+writer only formats and writes; the server decides when to flush (at least once a second) and
+closes both.
 """
 
 from __future__ import annotations

@@ -215,8 +215,8 @@ def parameter_specs(vehicle: VehicleParams, instance: int, scenario_names: list[
         ParamSpec("SIM_WIND_ACTS", INT32, 0, "Wind acts as 0 air velocity (drag) or 1 force",
                   0, 1),
         ParamSpec("SIM_WIND_SCEN", INT32, -1,
-                  "Bundled scenario index (sorted names, see docs); -1 = from SIM_WIND_* or "
-                  "--scenario", -1, scenario_max),
+                  "Bundled scenario index (sorted names, see docs; its wind times "
+                  "--wind-scale); -1 = from SIM_WIND_* or --scenario", -1, scenario_max),
     ]
 
 

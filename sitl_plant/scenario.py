@@ -7,7 +7,9 @@ act through the unit of their vector field: ``force_ned_n`` (a force on the cent
 / ``sigma_velocity_ned_mps`` (and optional ``mean_*``). Dryden takes ``acts_as``
 (``"velocity"`` by default, or ``"force"``). Times are scenario time: seconds since the scenario
 was applied to the plant. Bundled scenarios live in ``sitl_plant/scenarios/``; see
-docs/wind-scenarios.md for what each one means.
+docs/wind-scenarios.md for what each one means. ``wind_scale`` (``sitl-plant --wind-scale K``)
+multiplies every magnitude of a loaded scenario's wind by K (``wind_scale.py``); the wind built
+from SIM_WIND_* parameters (:func:`wind_from_params`) is not scaled.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from sitl_plant.config import (ConfigError, check_finite, check_non_negative, da
 from sitl_plant.dryden import DrydenTurbulence
 from sitl_plant.wind import (ActsAs, ConstantWind, GaussianWind, SquareGust, WindComponent,
                              wind_from_direction)
+from sitl_plant.wind_scale import check_wind_scale, scale_document
 
 __all__ = ["Scenario", "ScenarioError", "list_scenarios", "load_scenario", "scenario_from_dict",
            "wind_from_params"]
@@ -114,8 +117,21 @@ def _component_from_table(table: Mapping[str, Any], where: str) -> WindComponent
         raise ConfigError(f"{where}.{exc}") from None
 
 
-def scenario_from_dict(table: Mapping[str, Any], default_name: str = "custom") -> Scenario:
-    """Scenario from a parsed TOML document; raises ConfigError naming the bad field."""
+def scenario_from_dict(table: Mapping[str, Any], default_name: str = "custom", *,
+                       wind_scale: float = 1.0) -> Scenario:
+    """Scenario from a parsed TOML document, its wind times ``wind_scale`` (1: as written);
+    raises ConfigError naming the bad field. The document is checked as written first, so a
+    bad field is named in the scenario's own terms; then scaled (``wind_scale.scale_document``,
+    which refuses a field it does not know) and built again."""
+    scale = check_wind_scale(wind_scale, "wind scale")
+    scenario = _scenario_from_table(table, default_name)
+    if scale == 1.0:
+        return scenario
+    return _scenario_from_table(scale_document({"name": default_name, **table}, scale),
+                                default_name)
+
+
+def _scenario_from_table(table: Mapping[str, Any], default_name: str) -> Scenario:
     unknown = set(table) - {"name", "description", "wind"}
     if unknown:
         raise ConfigError(f"{sorted(unknown)[0]}: unknown field (known: description, name, wind)")
@@ -136,8 +152,10 @@ def list_scenarios() -> list[str]:
     return sorted(p.name[:-5] for p in _bundled_dir().iterdir() if p.name.endswith(".toml"))
 
 
-def load_scenario(name_or_path: str) -> Scenario:
-    """A bundled scenario by name (``paper-gust``) or a TOML file by path."""
+def load_scenario(name_or_path: str, *, wind_scale: float = 1.0) -> Scenario:
+    """A bundled scenario by name (``paper-gust``) or a TOML file by path, its wind times
+    ``wind_scale`` (``sitl-plant --wind-scale``; 1: as written)."""
+    check_wind_scale(wind_scale, "wind scale")
     bundled = _bundled_dir().joinpath(f"{name_or_path}.toml")
     if "/" not in name_or_path and not name_or_path.endswith(".toml") and bundled.is_file():
         text, where, default_name = bundled.read_text(), f"{name_or_path}.toml", name_or_path
@@ -147,7 +165,8 @@ def load_scenario(name_or_path: str) -> Scenario:
             raise ConfigError(f"scenario {name_or_path!r}: neither a bundled scenario "
                               f"({', '.join(list_scenarios())}) nor a file")
         text, where, default_name = path.read_text(), path.name, path.stem
-    return from_toml(text, where, lambda table: scenario_from_dict(table, default_name))
+    return from_toml(text, where, lambda table: scenario_from_dict(table, default_name,
+                                                                   wind_scale=wind_scale))
 
 
 def wind_from_params(speed_mps: float = 0.0, direction_deg: float = 0.0,

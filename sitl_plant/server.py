@@ -22,6 +22,7 @@ comes within ``--lockstep-timeout-s`` of wall time it lets the session run free 
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import re
 import sys
@@ -45,6 +46,7 @@ from sitl_plant.streams import LINK_GCS, LINK_OFFBOARD, LINKS
 from sitl_plant.telemetry import Home
 from sitl_plant.tlog import TlogWriter, frames_of
 from sitl_plant.vehicle import load_vehicle, vehicle_with_params
+from sitl_plant.wind_scale import check_wind_scale
 
 LOG_FLUSH_PERIOD_S = 0.5  # wall seconds
 MAX_CATCH_UP_WALL_S = 0.05  # a timer this late (wall) or less still sends every missed slot
@@ -69,6 +71,9 @@ class ServerOptions:
     (only with ``lockstep``)."""
     scenario: str = "calm"
     """Bundled scenario name or TOML file."""
+    wind_scale: float = 1.0
+    """Every magnitude of the wind of every scenario loaded (``scenario`` and SIM_WIND_SCEN's)
+    times this, 0..10 (``wind_scale.py``); SIM_WIND_* winds are not scaled."""
     vehicle: str | None = None
     """Vehicle TOML file; None = bundled PX4 SIH quadx."""
     home: Home = Home(47.397742, 8.545594, 488.0)
@@ -108,6 +113,7 @@ class ServerOptions:
 
     def __post_init__(self) -> None:
         self._check_speed()
+        check_wind_scale(self.wind_scale, "--wind-scale")
         if self.lockstep:
             low, high = LOCKSTEP_TIMEOUT_RANGE_S
             if not (math.isfinite(self.lockstep_timeout_s)
@@ -242,7 +248,7 @@ def build_session(options: ServerOptions, *, unix_time_at_boot_s: float = 0.0) -
     vehicle = vehicle_with_params(vehicle, {
         name: coerce_param_text(specs[name], text) for name, text in assignments
         if name in VEHICLE_PARAMS})
-    scenario = load_scenario(options.scenario)
+    scenario = load_scenario(options.scenario, wind_scale=options.wind_scale)
     plant = Plant(vehicle, scenario, seed=options.seed, physics_rate_hz=options.physics_rate_hz)
     ports = options.ports
     host = options.remote_host
@@ -261,8 +267,11 @@ def build_session(options: ServerOptions, *, unix_time_at_boot_s: float = 0.0) -
         max_catch_up_s=max(0.25, MAX_CATCH_UP_WALL_S * options.free_speed),
         signing_key=load_signing_key(options.signing_key_file) if options.signing_key_file else None,
         lockstep=options.lockstep)
+    # SIM_WIND_SCEN's scenarios are scaled as --scenario's; SIM_WIND_* winds are values: unscaled
     return PlantSession(plant, vehicle, config, scenario_names=names,
-                        scenario_loader=load_scenario, wind_builder=wind_from_params)
+                        scenario_loader=functools.partial(load_scenario,
+                                                          wind_scale=options.wind_scale),
+                        wind_builder=wind_from_params)
 
 
 class PlantServer:
@@ -598,6 +607,7 @@ class PlantServer:
         meta = [
             ("format", "sitl-plant ground truth (docs/plant-server.md#ground-truth-log)"),
             ("scenario", o.scenario),
+            ("wind_scale", f"{o.wind_scale:g}"),
             ("seed", str(o.seed)),
             ("vehicle", o.vehicle or "quadx (bundled)"),
             ("instance", str(o.instance)),

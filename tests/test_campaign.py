@@ -1,9 +1,10 @@
 """`companion campaign` end to end on the local engine: real plant server processes, real UDP
-on 127.0.0.1 (free ports), real MAVSDK, the real flight loop.
+on 127.0.0.1 (free ports), real MAVSDK, the real flight loop, in lockstep at full speed (the
+campaign's default).
 
 Two controllers × two seeds of a short breeze hover, then the same command with a third seed
-(only the new flights fly), then the report; and input that must be refused (exit 2) before
-any flight.
+(only the new flights fly), then the report; the same grid flown twice gives the same figures;
+and input that must be refused (exit 2) before any flight.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import pytest
 from companion.evaluation import campaign
 from companion.evaluation.campaign_table import FIGURE_COLUMNS, read_table
 from companion.evaluation.evaluate import measure
+from server_harness import read_truth, truth_meta
 from test_campaign_grid import short_grid
 
 
@@ -62,15 +64,13 @@ def test_every_flight_is_one_row_with_its_figures_cost_and_logs(flown):
     for r in rows:
         assert (r["status"], r["outcome"], r["case"], r["mission"]) == (
             "ok", "landed", "short", "short.toml"), r["run_id"]
+        assert (r["lockstep"], r["speed_factor"], r["lockstep_timeouts"]) == ("1", "0", "0")
         assert float(r["wall_s"]) > 1.0 and float(r["cpu_s"]) > 0.5
         assert 10.0 < float(r["sim_s"]) < 60.0              # takeoff, 4 s hover, landing
         assert math.isfinite(float(r["rms_3d_m"])) and math.isfinite(float(r["max_tilt_deg"]))
         for col in ("flight_log", "truth_log"):
             assert (flown["out"] / r[col]).is_file() and not os.path.isabs(r[col])
-    # flights the machine did not starve (a starved one was flown again, and may be again)
-    steady = [r for r in rows if r["timing_degraded"] == "0"]
-    assert steady
-    for r in steady:
+    for r in rows:                          # lockstep: no flight starved, whatever the load
         # the breeze (3 m/s through 1 N/(m/s) of drag) pushed east with about 3 N
         assert 2.5 < float(r["wind_force_mean_n.e"]) < 3.5, r["run_id"]
         assert 0.0 < float(r["rms_3d_m"]) < 1.0, r["run_id"]
@@ -141,8 +141,7 @@ def test_unknown_names_and_bad_files_are_refused_naming_them(tmp_path, capsys):
     assert "'mcp'" in _refused([str(grid), "--controller", "mcp", *out], capsys)
     assert "'shrt'" in _refused([str(grid), "--case", "shrt", *out], capsys)
     assert "'heavy'" in _refused([str(grid), "--airframe", "heavy", *out], capsys)
-    assert "paper-gust" in _refused([str(grid), "--case", "paper-gust", "--wind-level", "2",
-                                     *out], capsys)
+    assert "11" in _refused([str(grid), "--wind-level", "11", *out], capsys)
     assert "no-such-grid.toml" in _refused([str(tmp_path / "no-such-grid.toml"), *out], capsys)
     # a scenario file of the grid's own, with a wind model the plant does not have
     (tmp_path / "wind.toml").write_text('name = "w"\n[[wind]]\nmodel = "constnt"\n'
@@ -186,3 +185,62 @@ def test_dry_run_lists_the_flights_and_only_selects_them(tmp_path, capsys):
     listed = [line.strip() for line in out.splitlines() if line.startswith("  ")]
     assert listed == ["short--default--pid--seed1", "short--wind0.5--default--pid--seed1"]
     assert not (tmp_path / "o").exists()
+
+
+def test_a_paper_case_takes_a_wind_level_checked_on_the_plant(tmp_path, capsys, monkeypatch):
+    grid = short_grid(tmp_path)
+    assert campaign.main([str(grid), "--case", "paper-gust", "--wind-level", "1,2",
+                          "--dry-run", "--out", str(tmp_path / "o")]) == 0
+    listed = [line.strip() for line in capsys.readouterr().out.splitlines()
+              if line.startswith("  ")]
+    assert listed == ["paper-gust--default--mpc--seed0", "paper-gust--wind2--default--mpc--seed0"]
+    # a level the grid would take but the plant does not: the plant's own words, before any
+    # flight (the pre-flight check starts it with --scenario paper-gust --wind-scale 15)
+    from companion.evaluation import campaign_grid
+    monkeypatch.setattr(campaign_grid, "MAX_LEVEL", 20.0)
+    err = _refused([str(grid), "--case", "paper-gust,short", "--wind-level", "15",
+                    "--engine", "local", "--out", str(tmp_path / "o")], capsys)
+    assert "case paper-gust: scenario paper-gust at wind level 15: the plant refused it: " \
+           "--wind-scale: must be a finite number within 0..10" in err
+    assert "case short: scenario breeze at wind level 15" in err
+    assert not (tmp_path / "o").exists()
+
+
+WALL_CLOCK_COLUMNS = {"wall_s", "cpu_s", "host", "finished_utc",
+                      "solve_ms_p50", "solve_ms_p99", "solve_ms_max",
+                      "state_age_ms_p50", "state_age_ms_p99"}
+"""What a lockstep flight measures on the wall clock: its cost, where and when it flew, and the
+solver's and the state's wall-time ages (docs/plant-server.md#lockstep)."""
+
+
+def test_the_same_grid_flown_twice_in_lockstep_gives_the_same_figures(tmp_path):
+    """Two campaigns of the same grid (two flights at once each, so each flight shares the
+    machine with the other), into two folders: every figure of every flight identical, and the
+    plant's ground truth bit for bit. One of the flights is a paper case at wind level 1.5:
+    its gust, switched in at the step, is 1.5 times the paper's 0.5 N."""
+    grid = short_grid(tmp_path / "grid", levels=(1.5,))
+    tables = []
+    for run in ("a", "b"):
+        out = tmp_path / run
+        assert campaign.main([str(grid), "--case", "short,paper-gust", "--engine", "local",
+                              "--jobs", "2", "--out", str(out)]) == 0
+        tables.append({r["key"]: r for r in read_table(out / campaign.TABLE_NAME)})
+    first, second = tables
+    assert sorted(r["case"] for r in first.values()) == ["paper-gust", "short"]
+    assert first.keys() == second.keys()
+    for key, a in first.items():
+        b = second[key]
+        assert (a["status"], a["lockstep"], a["lockstep_timeouts"]) == ("ok", "1", "0")
+        assert a["attempts"] == "1", a["retried"]
+        assert math.isfinite(float(a["rms_3d_m"])) and float(a["rms_3d_m"]) > 0.0
+        differ = {c for c in a if a[c] != b[c]}
+        assert differ <= WALL_CLOCK_COLUMNS, (a["run_id"], {c: (a[c], b[c]) for c in
+                                                             differ - WALL_CLOCK_COLUMNS})
+        truth_a = (tmp_path / "a" / a["truth_log"]).read_bytes()
+        assert truth_a == (tmp_path / "b" / b["truth_log"]).read_bytes(), a["run_id"]
+        assert truth_meta(tmp_path / "a" / a["truth_log"])["wind_scale"] == "1.5"
+    paper = next(r for r in first.values() if r["case"] == "paper-gust")
+    truth = read_truth(tmp_path / "a" / paper["truth_log"])
+    assert truth["wind_force_n_n"].max() == pytest.approx(0.75)
+    assert truth["wind_force_d_n"].min() == pytest.approx(-0.75)
+    assert float(paper["disturbance_peak_m"]) > 0.0

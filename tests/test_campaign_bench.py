@@ -1,5 +1,6 @@
 """`companion campaign bench`: the pure summary on constructed trials, and a tiny real run (1 and
-2 workers, one short flight per worker, local engine)."""
+2 workers, one short flight per worker, local engine) in lockstep at full speed, as campaigns
+fly by default."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 
 from companion.evaluation import campaign
 from companion.evaluation.campaign_bench import BenchTrial, bench_markdown, bench_summary
+from server_harness import truth_meta
 from test_campaign import plant_pids
 from test_campaign_grid import short_grid
 
@@ -35,22 +37,31 @@ def test_summary_figures_and_projections_on_constructed_trials():
 def test_tiny_bench_measures_throughput_and_cpu_cost(tmp_path, capsys):
     grid = short_grid(tmp_path / "grid", hold_s=2.0)
     out = tmp_path / "bench"
+    logs = tmp_path / "logs"
     code = campaign.main(["bench", "--grid", str(grid), "--case", "short", "--workers", "1,2",
-                          "--flights-per-worker", "1", "--speed-factor", "3",
-                          "--engine", "local", "--out", str(out),
-                          "--logs", str(tmp_path / "logs")])
+                          "--flights-per-worker", "1", "--engine", "local", "--out", str(out),
+                          "--logs", str(logs)])
     printed = capsys.readouterr().out
     assert code == 0, printed
     data = json.loads((out / "bench.json").read_text())
+    assert data["setting"]["lockstep"] == "on"
+    assert data["setting"]["speed factor"].startswith("0 (as fast as the CPU allows)")
     assert [t["workers"] for t in data["trials"]] == [1, 2]
     assert [t["flights"] for t in data["trials"]] == [1, 2]
+    # every plant ran in lockstep at full speed and never ran free: the plants waited for
+    # nothing but the companions' steps, so the throughput is the CPU's
+    metas = [truth_meta(p) for p in sorted(logs.rglob("*.truth.csv"))]
+    assert len(metas) == 3
+    for meta in metas:
+        assert meta["lockstep"].startswith("on") and meta["speed_factor"] == "0"
+        assert meta["lockstep_result"].startswith("held"), meta["lockstep_result"]
     for t in data["trials"]:
-        # without lockstep a loaded machine may starve a flight into an abort (the bench flies
-        # no retries and counts it): every flight flew, and the figures count them all
-        assert 0 <= t["ok"] <= t["flights"] and 0 <= t["degraded"] <= t["flights"]
+        # in lockstep a loaded machine slows a flight down but does not change it: every
+        # flight lands, none timed out
+        assert t["ok"] == t["flights"] and t["degraded"] == 0
         assert 10.0 < t["sim_s_per_flight"] < 40.0
-        # one flight at speed 3 needs a CPU for roughly a third of each simulated second
-        # (plant physics at 500 Hz, the 20 Hz loop, MAVSDK): well above nothing, below 2 CPUs
+        # one flight needs a CPU for a fraction of each simulated second (plant physics at
+        # 500 Hz, the 20 Hz loop, MAVSDK): well above nothing, below 2 CPUs
         assert 0.02 < t["cpu_per_sim_s"] < 2.0
         assert t["flights_per_min"] == pytest.approx(60 * t["flights"] / t["wall_s"])
     best = max(data["trials"], key=lambda t: t["flights_per_min"])

@@ -1,13 +1,15 @@
-"""The campaign's pure parts: the grid file, the flights it plans and their keys, wind levels,
-the table's rows, the engine choice. No flight here (tests/test_campaign.py flies)."""
+"""The campaign's pure parts: the grid file, the flights it plans and their keys, wind levels
+(passed to the plant as --wind-scale: tests/test_wind_scale.py tests the scaling), lockstep by
+default, the table's rows, lockstep timeouts in the report, the engine choice. No flight here
+(tests/test_campaign.py flies)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 import subprocess
 import sys
-import tomllib
 from importlib import resources
 from pathlib import Path
 
@@ -17,12 +19,13 @@ from companion.evaluation import campaign_grid as cg
 from companion.evaluation.campaign import eta_s
 from companion.evaluation.campaign_inputs import keyed, load_grid
 from companion.evaluation.campaign_engine import EngineUnavailable, choose_engine
+from companion.evaluation.campaign_report import render_report
 from companion.evaluation.campaign_table import (COLUMNS, TableError, TableWriter,
                                                  existing_rows, flight_row, format_row,
-                                                 parse_table)
-from companion.evaluation.cases import FlightResult
-from companion.evaluation.wind_levels import (ScalingError, scale_scenario, scenario_document,
-                                              scenario_toml)
+                                                 lockstep_timed_out, parse_table)
+from companion.evaluation.cases import FlightResult, FlightSpec
+from companion.evaluation.evaluate import timing_lost, wind_scale_args
+from sitl_plant.wind_scale import MAX_WIND_SCALE
 
 MISSION = """[mission]
 name = "short"
@@ -96,7 +99,7 @@ def test_preview_variants_on_hovers_are_left_out_with_a_note():
     (dict(controllers=["mpc", "mpcc"]), "'mpcc'"),
     (dict(cases=["breeze-hovr"]), "'breeze-hovr'"),
     (dict(airframes=["heavy"]), "'heavy'"),
-    (dict(cases=["paper-gust"], wind_levels=[1.5]), "paper-gust"),
+    (dict(wind_levels=[cg.MAX_LEVEL + 1]), "11"),
 ])
 def test_unknown_names_are_refused_naming_them(change, named):
     base = cg.grid_from_document({"grid": {"controllers": ["mpc"], "cases": ["breeze-hover"],
@@ -112,7 +115,9 @@ def test_unknown_names_are_refused_naming_them(change, named):
     ({"grid": {"seeds": [1, -2]}}, "-2"),
     ({"grid": {"wind_levels": [1, 11]}}, "11"),
     ({"grid": {"wind_levels": [float("nan")]}}, "nan"),
-    ({"run": {"speed_factor": 0}}, "speed_factor"),
+    ({"run": {"speed_factor": 0, "lockstep": False}}, "speed_factor"),
+    ({"run": {"speed_factor": 25}}, "speed_factor"),
+    ({"run": {"lockstep": "yes"}}, "lockstep"),
     ({"run": {"retries": True}}, "retries"),
     ({"airframes": {"x": {"params": {"mc_roll_p": 1}}}}, "mc_roll_p"),
     ({"airframes": {"x": {"params": {"MC_ROLL_P": "4"}}}}, "MC_ROLL_P"),
@@ -163,38 +168,93 @@ def test_every_field_that_decides_a_flight_changes_its_key():
     import dataclasses
     key = cg.flight_key(base, str)
     for change in (dict(seed=1), dict(controller="pid"), dict(wind_level=1.5),
-                   dict(speed_factor=1.0), dict(lockstep=True), dict(airframe="x"),
+                   dict(speed_factor=1.0), dict(lockstep=not base.lockstep), dict(airframe="x"),
                    dict(plant_args=("--param", "MC_ROLL_P=5")), dict(case="dryden-light-hover")):
         assert cg.flight_key(dataclasses.replace(base, **change), str) != key, change
     assert cg.flight_key(dataclasses.replace(base), str) == key
 
 
-@pytest.mark.parametrize("scenario, field, base", [
-    ("breeze", "velocity_ned_mps", [0.0, 3.0, 0.0]),
-    ("paper-constant", "force_ned_n", [0.1, 0.1, -0.1]),
-    ("paper-gust", "force_ned_n", [0.5, 0.5, -0.5]),
-    ("paper-gaussian", "sigma_force_ned_n", [0.1, 0.1, 0.1]),
-    ("dryden-moderate", "wind_speed_20ft_mps", 4.5),
-])
-def test_wind_level_scales_magnitudes_only(scenario, field, base):
-    doc = scenario_document(scenario)
-    scaled = scale_scenario(doc, 1.5)
-    (wind,) = scaled["wind"]
-    expected = [1.5 * v for v in base] if isinstance(base, list) else 1.5 * base
-    assert wind[field] == pytest.approx(expected)
-    for key, value in doc["wind"][0].items():  # times, directions, models untouched
-        if key != field:
-            assert wind[key] == value
-    assert scaled["name"] == f"{scenario}-x1.5"
-    assert tomllib.loads(scenario_toml(scaled)) == scaled  # the file says what was meant
+def test_wind_levels_go_to_the_plant_as_its_wind_scale_paper_cases_too():
+    assert cg.MAX_LEVEL == MAX_WIND_SCALE                 # the grid's bound is the plant's
+    grid = cg.with_overrides(cg.grid_from_document({}), controllers=["mpc"],
+                             cases=["paper-gust", "breeze-hover"], wind_levels=[1.0, 1.5],
+                             seeds=[0])
+    specs, _ = cg.plan_campaign(grid)
+    assert [(s.case, s.wind_level) for s in specs] == [
+        ("paper-gust", 1.0), ("paper-gust", 1.5), ("breeze-hover", 1.0), ("breeze-hover", 1.5)]
+    assert [wind_scale_args(s) for s in specs] == [
+        [], ["--wind-scale", "1.5"], [], ["--wind-scale", "1.5"]]
+    assert wind_scale_args(dataclasses.replace(specs[0], wind_level=0.1 + 0.2)) == [
+        "--wind-scale", "0.3"]
 
 
-def test_wind_level_refuses_what_it_cannot_scale():
-    with pytest.raises(ScalingError, match="gust_speed_mps"):
-        scale_scenario({"wind": [{"model": "constant", "gust_speed_mps": 3}]}, 2.0)
-    with pytest.raises(ScalingError, match="wind level"):
-        scale_scenario(scenario_document("breeze"), -1.0)
-    assert scale_scenario(scenario_document("calm"), 3.0)["wind"] == []
+def test_campaigns_fly_in_lockstep_at_full_speed_unless_told_otherwise():
+    lists = {"controllers": ["mpc"], "cases": ["breeze-hover"], "seeds": 1}
+    default = cg.with_overrides(cg.grid_from_document({"grid": lists}))
+    assert default.lockstep and default.plant_speed_factor == 0.0
+    (spec,), _ = cg.plan_campaign(default)
+    assert spec.lockstep and spec.speed_factor == 0.0
+    # off in the file or on the command line: the plant's own clock, at 2 unless given
+    off = cg.grid_from_document({"grid": lists, "run": {"lockstep": False}})
+    assert not off.lockstep and off.plant_speed_factor == 2.0
+    assert cg.with_overrides(default, lockstep=False).plant_speed_factor == 2.0
+    assert cg.with_overrides(default, lockstep=False, speed_factor=3.0).plant_speed_factor == 3.0
+    # in lockstep a speed factor caps the speed; 0 without lockstep is refused
+    capped = cg.grid_from_document({"grid": lists, "run": {"speed_factor": 2.5}})
+    assert capped.lockstep and capped.plant_speed_factor == 2.5
+    with pytest.raises(cg.GridError, match="speed_factor"):
+        cg.with_overrides(off, speed_factor=0.0)
+    # the example grid flies the default
+    assert load_grid("example").lockstep and load_grid("example").plant_speed_factor == 0.0
+
+
+def test_timing_lost_is_a_lockstep_timeout_in_lockstep_and_a_starved_loop_without():
+    spec = FlightSpec("breeze-hover", "mpc", 0, 0.0, lockstep=True)
+    free = dataclasses.replace(spec, lockstep=False, speed_factor=2.0)
+    starved = {"timing_degraded": 1.0, "loop_period_ms_max": 450.0, "loop_late_share": 0.09,
+               "lockstep_timeouts": 0.0}
+    assert timing_lost(spec, starved) == ""               # lockstep: the loop's clock waits
+    assert "timing degraded" in timing_lost(free, starved) and "450 ms" in timing_lost(
+        free, starved)
+    assert "lockstep timed out 2 times" in timing_lost(spec, starved | {"lockstep_timeouts": 2})
+    assert timing_lost(free, {"timing_degraded": 0.0, "lockstep_timeouts": 0.0}) == ""
+
+
+def _rows_with_a_timeout():
+    """Two controllers on seeds 0..3 in lockstep; mpc's seed 3 timed out with a wild figure."""
+    rows = []
+    for ctl, base in (("mpc", 0.01), ("pid", 0.02)):
+        for seed in range(4):
+            rows.append({"key": f"{ctl}{seed}", "run_id": f"short--{ctl}--seed{seed}",
+                         "case": "short", "wind_level": "1", "airframe": "default",
+                         "controller": ctl, "seed": str(seed), "lockstep": "1",
+                         "status": "ok", "outcome": "landed", "timing_degraded": "1",
+                         "lockstep_timeouts": "0", "rms_3d_m": str(base * (1 + 0.1 * seed)),
+                         "flight_log": f"logs/{ctl}{seed}.flight.csv",
+                         "truth_log": f"logs/{ctl}{seed}.truth.csv"})
+    rows[3] |= {"lockstep_timeouts": "2", "rms_3d_m": "5.0"}
+    return rows
+
+
+def test_a_lockstep_timeout_is_marked_and_left_out_of_the_statistics():
+    rows = _rows_with_a_timeout()
+    assert [lockstep_timed_out(r) for r in rows] == [False] * 3 + [True] + [False] * 4
+    assert not lockstep_timed_out(rows[3] | {"lockstep": "0"})   # no lockstep: no such thing
+    md = render_report(rows, metrics=["rms_3d_m"], resamples=500)
+    assert "8 flights, 8 landed and measured, 0 failed, 1 with lockstep timeouts (left out " \
+           "of the statistics)." in md
+    assert "degraded" not in md                           # lockstep rows: no starved-loop case
+    assert "## Lockstep timeouts" in md and "| short--mpc--seed3 | 2 | logs/mpc3.flight.csv" in md
+    mean_cm = 100 * (0.01 + 0.011 + 0.012) / 3            # seed 3's 5 m left out
+    assert f"| short | 1 | default | mpc | 3 (+1 timed out) | {mean_cm:#.3g} |" in md
+    assert "| short | 1 | default | pid | 4 |" in md
+    # paired on the seeds both flew and kept: 0..2
+    assert "| short | 1 | default | mpc | 3 |" in md
+    # without lockstep the same rows are degraded flights, counted and kept (as before)
+    free = [r | {"lockstep": "0"} for r in rows]
+    md = render_report(free, metrics=["rms_3d_m"], resamples=500)
+    assert "0 failed, 8 with degraded timing." in md and "Lockstep timeouts" not in md
+    assert "| short | 1 | default | mpc | 4 |" in md
 
 
 def _result(spec, outcome="landed", metrics=None, **summary):
@@ -248,10 +308,14 @@ def test_bundled_example_is_shipped_as_package_data():
 
 
 def short_grid(folder: Path, *, controllers=("mpc",), levels=(1.0,), seeds=1, hold_s=4.0,
-               speed_factor=3.0, retries=1, extra: str = "") -> Path:
+               speed_factor=None, lockstep=None, retries=1, extra: str = "") -> Path:
     """A grid of one short hover case ("short": the breeze, a ``hold_s`` hover at 1.5 m) for
-    the tests that fly (about 16 simulated s, 6 wall s a flight at speed 3). One retry, as
-    campaigns have by default: a flight starved by a loaded machine is flown again."""
+    the tests that fly (about 16 simulated s), at the campaign's default run settings (lockstep
+    at full speed) unless ``speed_factor`` or ``lockstep`` say otherwise. One retry, as
+    campaigns have by default."""
+    run = "".join(f"{k} = {v}\n" for k, v in (
+        ("speed_factor", speed_factor), ("lockstep", None if lockstep is None
+                                         else str(lockstep).lower())) if v is not None)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "short.toml").write_text(MISSION.replace("hold_s = 2.0", f"hold_s = {hold_s}"))
     grid = folder / "grid.toml"
@@ -262,8 +326,7 @@ cases = ["short"]
 wind_levels = {list(levels)!r}
 seeds = {seeds}
 [run]
-speed_factor = {speed_factor}
-retries = {retries}
+{run}retries = {retries}
 [cases.short]
 scenario = "breeze"
 mission = "short.toml"

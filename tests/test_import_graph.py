@@ -151,3 +151,22 @@ def test_every_companion_module_sits_in_a_layer(graph):
              and companion_rank(m) == TOP_RANK and m not in
              ("companion.cli", "companion.demo", "companion.__main__")]
     assert loose == []
+
+
+def test_the_companion_does_not_reach_into_the_plants_files():
+    """Beyond imports: no companion module locates the plant's package or its files (its
+    scenario TOMLs, say) — the only mention of ``sitl_plant`` in code, outside docstrings, is
+    the process shell that runs ``python -m sitl_plant`` (companion.link.plant_process)."""
+    mentions = []
+    for name, path in module_names().items():
+        if not name.startswith("companion"):
+            continue
+        tree = ast.parse(path.read_text(), str(path))
+        docstrings = {id(node.value) for node in ast.walk(tree)   # any bare string statement
+                      if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)}
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Constant) and isinstance(node.value, str)
+                    and "sitl_plant" in node.value and id(node) not in docstrings):
+                mentions.append((name, node.lineno, node.value[:40]))
+    assert [m for m in mentions if m[0] != "companion.link.plant_process"] == []
+    assert any(m[2] == "sitl_plant" for m in mentions)    # the checker sees `-m sitl_plant`

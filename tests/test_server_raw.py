@@ -209,7 +209,8 @@ def test_cli_help_lists_every_documented_option_and_bad_options_fail_clearly():
     for option in ("--instance", "--speed-factor", "--scenario", "--vehicle", "--home", "--seed",
                    "--log", "--bind", "--offboard-local-port", "--offboard-remote-port",
                    "--gcs-local-port", "--gcs-remote-port", "--param", "--loss-pct",
-                   "--latency-ms", "--jitter-ms", "--duplicate-pct", "--log-rate-hz"):
+                   "--latency-ms", "--jitter-ms", "--duplicate-pct", "--log-rate-hz",
+                   "--wind-scale"):
         assert option in out.stdout, option
     bad = subprocess.run([sys.executable, "-m", "sitl_plant", "--scenario", "no-such-wind",
                           "--offboard-local-port", "0", "--gcs-local-port", "0"],

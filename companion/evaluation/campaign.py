@@ -34,7 +34,7 @@ from companion.evaluation.campaign_inputs import (CampaignInputError, bundled_gr
                                                   check_inputs, float_list, keyed, load_grid,
                                                   split_list)
 from companion.evaluation.campaign_table import (TableError, TableWriter, existing_rows,
-                                                 flight_row, read_table)
+                                                 flight_row, lockstep_timed_out, read_table)
 from companion.evaluation.cases import CASES, CONTROLLERS, FlightSpec
 
 __all__ = ["main", "run_main", "eta_s", "TABLE_NAME"]
@@ -94,6 +94,8 @@ class _Progress:
                 break
         last = (f"[{self.done}/{self.total}] {row['run_id']}: {row['outcome'][:80]}"
                 + (f", {rms_text}" if row["status"] == "ok" and rms_text else "")
+                + (f", lockstep timed out {row.get('lockstep_timeouts')} times (left out of "
+                   f"the report's statistics)" if lockstep_timed_out(row) else "")
                 + f"; {float(row['wall_s']):.1f} s wall")
         if self._rich is not None:  # the line scrolls above the bar
             self._rich.console.print(last, markup=False, highlight=False)
@@ -135,12 +137,17 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="airframes (default, or the grid's [airframes.NAME])")
     p.add_argument("--seeds", metavar="K", type=int, help="seeds N .. N+K-1")
     p.add_argument("--seed", metavar="N", type=int, default=0, help="first seed (default 0)")
-    p.add_argument("--speed-factor", type=float, metavar="S", help="plant speed factor")
+    p.add_argument("--speed-factor", type=float, metavar="S",
+                   help="plant speed factor (default: 0 = as fast as the CPU allows in "
+                        "lockstep, 2 without; in lockstep S > 0 caps the speed at S x real time)")
     p.add_argument("--retries", type=int, metavar="R",
-                   help="fly a flight that did not land or whose timing degraded again, up to "
-                        "R times (default: the grid's, else 1)")
-    p.add_argument("--lockstep", action="store_true", default=None,
-                   help="plant in lockstep with the companion (when this build has it)")
+                   help="fly a flight that did not land, or whose timing was lost (a lockstep "
+                        "timeout; without lockstep a starved loop), again, up to R times "
+                        "(default: the grid's, else 1)")
+    p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=None,
+                   help="the plant waits for the companion's steps: the same flight at any "
+                        "machine load (default: the grid's [run].lockstep, else on); "
+                        "--no-lockstep runs the plant on its clock at --speed-factor")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="folder of the table, logs and report (default campaign-<grid name>)")
     p.add_argument("--engine", choices=("ray", "local"),
@@ -245,7 +252,7 @@ def _run(argv: Sequence[str]) -> int:
          f"{', preview variants on hovers left out' if notes else ''}); {len(have)} already "
          f"in {out / TABLE_NAME}; {len(todo)} to fly on {engine_name}"
          f"{f' at {args.address}' if args.address else ''}"
-         f"{f' with {jobs} at a time' if jobs else ''}, speed factor {grid.speed_factor:g}")
+         f"{f' with {jobs} at a time' if jobs else ''}, {_timing_text(grid)}")
     if args.dry_run:
         for _, s in todo:
             _say(f"  {s.run_id}")
@@ -274,6 +281,15 @@ def _run(argv: Sequence[str]) -> int:
     return 1 if bad else 0
 
 
+def _timing_text(grid: Grid) -> str:
+    """How the plants keep time: 'lockstep at full speed', 'lockstep, at most 2x real time',
+    'speed factor 2 (no lockstep)'."""
+    sf = grid.plant_speed_factor
+    if grid.lockstep:
+        return "lockstep at full speed" if sf == 0 else f"lockstep, at most {sf:g}x real time"
+    return f"speed factor {sf:g} (no lockstep)"
+
+
 def _write_meta(out: Path, argv: Sequence[str], grid: Grid, engine: str,
                 jobs: int | None, address: str | None) -> None:
     """OUT/campaign.json: the command (no paths of this machine), the grid, the engine."""
@@ -283,7 +299,7 @@ def _write_meta(out: Path, argv: Sequence[str], grid: Grid, engine: str,
             "cases": grid.cases, "wind_levels": grid.wind_levels, "airframes": grid.airframes,
             "seeds": {"first": min(grid.seeds), "last": max(grid.seeds),
                       "count": len(grid.seeds)},
-            "speed_factor": grid.speed_factor, "retries": grid.retries,
+            "speed_factor": grid.plant_speed_factor, "retries": grid.retries,
             "lockstep": grid.lockstep,
             "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     (out / "campaign.json").write_text(json.dumps(meta, indent=1) + "\n")

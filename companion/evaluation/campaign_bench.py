@@ -1,15 +1,18 @@
 """`companion campaign bench`: campaign throughput for 1, 2, 4 … workers on this machine.
 
 For each worker count w it flies ``flights_per_worker × w`` copies of one flight (seeds 0, 1, …)
-on the engine, and measures:
+on the engine — in lockstep at full speed by default, as campaigns fly, so the plants wait for
+nothing but the CPU and the throughput is CPU-bound (``--no-lockstep`` and ``--speed-factor``
+bench the plant on its own clock) — and measures:
 
 - **flights per minute**: flights ÷ wall time (worker start-up included; a local Ray
   instance's own start is not);
 - **CPU cost per simulated second**: Σ CPU seconds of each flight's worker process and of its
   plant (getrusage of the worker over the flight, the plant reaped) ÷ Σ simulated seconds the
   plants ran: how much CPU one second of flight costs, at any speed factor;
-- **failed** and **degraded** flights (a starved control loop: docs/evaluation.md), which say
-  where more workers stop being faithful;
+- **failed** and **degraded** flights (in lockstep a lockstep timeout, the plant ran free for a
+  while; without lockstep a starved control loop: docs/evaluation.md), which say where more
+  workers stop being faithful;
 
 and projects the wall time of a 1000-flight campaign from the best measured throughput and,
 CPU-bound, from the CPU cost: flights × simulated seconds per flight × CPU per simulated
@@ -38,6 +41,7 @@ from companion.evaluation.campaign_grid import (DEFAULT_AIRFRAME, GridError, pla
 from companion.evaluation.campaign_inputs import (CampaignInputError, check_inputs, load_grid,
                                                   split_list)
 from companion.evaluation.cases import FlightResult
+from companion.evaluation.evaluate import timing_lost
 
 __all__ = ["BenchTrial", "bench_summary", "bench_markdown", "PROJECTED_FLIGHTS", "main"]
 
@@ -153,8 +157,12 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--controller", default="mpc", help="default mpc")
     p.add_argument("--wind-level", type=float, default=1.0)
     p.add_argument("--airframe", default=DEFAULT_AIRFRAME)
-    p.add_argument("--speed-factor", type=float, default=2.0)
-    p.add_argument("--lockstep", action="store_true", default=None)
+    p.add_argument("--speed-factor", type=float, default=None, metavar="S",
+                   help="plant speed factor (default: 0 = as fast as the CPU allows in "
+                        "lockstep, 2 without)")
+    p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=None,
+                   help="fly in lockstep (default: the grid's [run].lockstep, else on: the "
+                        "throughput is then CPU-bound)")
     p.add_argument("--engine", choices=("ray", "local"))
     p.add_argument("--out", type=Path, default=Path("campaign-bench"), metavar="DIR")
     p.add_argument("--logs", type=Path, metavar="DIR", help="keep the flights' logs here")
@@ -198,7 +206,8 @@ def main(argv: Sequence[str]) -> int:
             wall, got = results
             trials.append(BenchTrial(
                 workers=w, flights=n, ok=sum(r.outcome == "landed" and r.ok for r in got),
-                degraded=sum(bool(r.metrics.get("timing_degraded")) for r in got),
+                degraded=sum(bool(r.metrics) and bool(timing_lost(r.spec, r.metrics))
+                             for r in got),
                 wall_s=wall, cpu_s=sum(float(r.summary.get("cpu_s", 0.0)) for r in got),
                 sim_s=sum(float(r.summary.get("sim_s", 0.0)) for r in got)))
             t = trials[-1]
@@ -208,7 +217,9 @@ def main(argv: Sequence[str]) -> int:
                   flush=True)
     setting = {"engine": engine_name, "case": args.case, "controller": args.controller,
                "wind level": f"{args.wind_level:g}", "airframe": args.airframe,
-               "speed factor": f"{args.speed_factor:g}",
+               "lockstep": "on" if grid.lockstep else "off",
+               "speed factor": f"{grid.plant_speed_factor:g}"
+               + (" (as fast as the CPU allows)" if grid.plant_speed_factor == 0 else ""),
                "flights per worker": args.flights_per_worker}
     summary = bench_summary(trials, cores=os.cpu_count() or 1, setting=setting)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -11,14 +11,14 @@ Grid file (docs/campaigns.md; an example: companion/campaigns/example.toml)::
     [grid]
     controllers = ["mpc-offset-free", "pid"]
     cases = ["breeze-hover", "dryden-moderate-hover"]    # companion evaluate's cases, or [cases.*]
-    wind_levels = [0.5, 1.0, 1.5]                        # scale on the scenario's wind; default [1]
+    wind_levels = [0.5, 1.0, 1.5]                        # the plant's --wind-scale; default [1]
     airframes = ["default", "slow-attitude"]             # default: "default" and every [airframes.*]
     seeds = 10                                           # 0..9; or [3, 5, 8]; or {first = 100, count = 10}
 
     [run]
-    speed_factor = 2.0
+    lockstep = true                                      # the default: same flight at any load
+    # speed_factor = 2.0                                 # default 0 in lockstep (full speed), else 2
     retries = 1
-    lockstep = false
 
     [airframes.slow-attitude]                            # plant parameters over the case's own
     params = { MC_ROLL_P = 2.0, MC_PITCH_P = 2.0 }
@@ -45,15 +45,23 @@ from pathlib import Path
 from typing import Any
 
 from companion.evaluation.cases import CASES, CONTROLLERS, Case, FlightSpec, flies
-from companion.evaluation.wind_levels import MAX_LEVEL
 
 __all__ = ["GridError", "Airframe", "DEFAULT_AIRFRAME", "Grid", "grid_from_document",
            "with_overrides", "plan_campaign", "flight_identity", "flight_key", "file_refs",
-           "parse_seeds", "MAX_SEEDS"]
+           "parse_seeds", "MAX_SEEDS", "MAX_LEVEL", "DEFAULT_SPEED_FACTOR",
+           "LOCKSTEP_SPEED_FACTOR"]
 
 DEFAULT_AIRFRAME = "default"
 """The airframe that changes nothing: the case's own vehicle (the bundled quadx, with the paper
 cases' raised roll/pitch gains on the paper cases)."""
+MAX_LEVEL = 10.0
+"""Largest wind level: the bound of the plant's ``--wind-scale`` (0..10, sitl_plant's
+wind_scale.MAX_WIND_SCALE; the campaign's pre-flight check starts the plant with every level, so
+a plant with another bound says so before any flight)."""
+DEFAULT_SPEED_FACTOR = 2.0
+"""Plant speed factor without lockstep (docs/evaluation.md: 2 is faithful on a 2-core machine)."""
+LOCKSTEP_SPEED_FACTOR = 0.0
+"""Plant speed factor in lockstep unless the grid says otherwise: as fast as the CPU allows."""
 MAX_SEEDS = 100_000
 MAX_FLIGHTS = 1_000_000
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
@@ -100,12 +108,15 @@ class Grid:
     wind_levels: tuple[float, ...] = (1.0,)
     airframes: tuple[str, ...] = (DEFAULT_AIRFRAME,)
     seeds: tuple[int, ...] = (0,)
-    speed_factor: float = 2.0
-    """Plant speed factor (docs/evaluation.md: 2 is faithful on a 2-core machine); 0 with
-    ``lockstep``: as fast as the CPU allows."""
+    speed_factor: float | None = None
+    """Plant speed factor; None = the default: 0 in lockstep (as fast as the CPU allows), else
+    DEFAULT_SPEED_FACTOR (docs/evaluation.md: 2 is faithful on a 2-core machine). In lockstep
+    a factor K > 0 only caps the speed at K times real time."""
     retries: int = 1
-    """Fly a flight that did not land, or whose timing degraded, again up to this many times."""
-    lockstep: bool = False
+    """Fly a flight that did not land, or whose timing was lost (a lockstep timeout; without
+    lockstep a starved control loop), again up to this many times."""
+    lockstep: bool = True
+    """The plant waits for the companion's steps: the same flight at any machine load."""
     airframe_defs: Mapping[str, Airframe] = field(default_factory=dict)
     case_defs: Mapping[str, Case] = field(default_factory=dict)
     """The grid's own cases (beyond companion evaluate's CASES)."""
@@ -115,6 +126,13 @@ class Grid:
         """Flights of the full product (before skipping same-flight preview variants)."""
         return (len(self.controllers) * len(self.cases) * len(self.wind_levels)
                 * len(self.airframes) * len(self.seeds))
+
+    @property
+    def plant_speed_factor(self) -> float:
+        """The speed factor the plants run at (the default resolved)."""
+        if self.speed_factor is not None:
+            return float(self.speed_factor)
+        return LOCKSTEP_SPEED_FACTOR if self.lockstep else DEFAULT_SPEED_FACTOR
 
     def case(self, name: str) -> Case:
         return self.case_defs[name] if name in self.case_defs else CASES[name]
@@ -301,8 +319,12 @@ def grid_from_document(doc: Mapping[str, Any], *, base_dir: str | Path = ".",
 
 
 def _check_run(grid: Grid, where: str) -> None:
+    if not isinstance(grid.lockstep, bool):
+        raise GridError(f"{where}.lockstep: must be true or false, got {grid.lockstep!r}")
     sf = grid.speed_factor
-    if grid.lockstep is True and sf == 0:
+    if sf is None:
+        pass  # the default: 0 in lockstep, 2 without
+    elif grid.lockstep and sf == 0 and not isinstance(sf, bool):
         pass  # lockstep at speed factor 0: as fast as the CPU allows
     elif isinstance(sf, bool) or not isinstance(sf, (int, float)) or not 0.1 <= sf <= 20.0:
         raise GridError(f"{where}.speed_factor: must be a number in [0.1, 20] (or 0 with "
@@ -310,8 +332,6 @@ def _check_run(grid: Grid, where: str) -> None:
     r = grid.retries
     if isinstance(r, bool) or not isinstance(r, int) or not 0 <= r <= 5:
         raise GridError(f"{where}.retries: must be an integer in [0, 5], got {r!r}")
-    if not isinstance(grid.lockstep, bool):
-        raise GridError(f"{where}.lockstep: must be true or false, got {grid.lockstep!r}")
 
 
 def with_overrides(grid: Grid, *, controllers: Sequence[str] | None = None,
@@ -344,8 +364,7 @@ def with_overrides(grid: Grid, *, controllers: Sequence[str] | None = None,
 
 
 def check_names(grid: Grid) -> None:
-    """Every list given and every name known; a wind level other than 1 only where a scenario
-    can be scaled. Raises GridError naming the first that is not."""
+    """Every list given and every name known. Raises GridError naming the first that is not."""
     for what, values in (("controllers", grid.controllers), ("cases", grid.cases),
                          ("wind_levels", grid.wind_levels), ("airframes", grid.airframes),
                          ("seeds", grid.seeds)):
@@ -365,14 +384,6 @@ def check_names(grid: Grid) -> None:
         if a != DEFAULT_AIRFRAME and a not in grid.airframe_defs:
             raise GridError(f"unknown airframe {a!r} (defined: "
                             f"{', '.join([DEFAULT_AIRFRAME, *grid.airframe_defs])})")
-    scaled = [lv for lv in grid.wind_levels if lv != 1.0]
-    for c in grid.cases:
-        if scaled and grid.case(c).paper:
-            raise GridError(f"case {c!r} with wind level {scaled[0]:g}: the paper cases apply "
-                            f"their wind at the step by SIM_WIND_SCEN, which loads only the "
-                            f"bundled scenario, so they fly at wind level 1 only (fly the "
-                            f"scenario from the start with a [cases.NAME] of your own to "
-                            f"scale it)")
     if grid.size > MAX_FLIGHTS:
         raise GridError(f"{grid.size} flights: more than {MAX_FLIGHTS}")
 
@@ -396,7 +407,7 @@ def plan_campaign(grid: Grid) -> tuple[list[FlightSpec], list[str]]:
                             continue
                         specs.append(FlightSpec(
                             case=case_name, controller=controller, seed=seed,
-                            speed_factor=float(grid.speed_factor), wind_level=level,
+                            speed_factor=grid.plant_speed_factor, wind_level=level,
                             airframe=airframe_name,
                             plant_args=airframe.plant_args if airframe_name != DEFAULT_AIRFRAME
                             else (), lockstep=grid.lockstep,

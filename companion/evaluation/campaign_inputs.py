@@ -1,8 +1,10 @@
 """What a campaign reads, checked before any flight: the grid file, the grid's own missions,
-tuning, scenarios at every wind level and airframes — each airframe and scaled scenario started
-once on the plant, which refuses a parameter it does not have, a value outside PX4's range or a
-scenario it cannot read, in its own words — and the flights' stable keys (user files by
-content). The shell around companion.evaluation.campaign_grid's pure grid.
+tuning, scenarios at every wind level and airframes — each airframe, and each scenario at each
+wind level (``--scenario S --wind-scale K``), started once on the plant, which refuses a
+parameter it does not have, a value outside PX4's range, a scenario it cannot read or a wind
+scale it cannot apply, in its own words — and the flights' stable keys (user files by content).
+The shell around companion.evaluation.campaign_grid's pure grid. The companion never reads the
+plant's scenario files: the plant scales its own wind.
 """
 
 from __future__ import annotations
@@ -11,7 +13,6 @@ import asyncio
 import dataclasses
 import hashlib
 import inspect
-import tempfile
 from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
@@ -118,18 +119,19 @@ async def _plant_checks(checks: Sequence[tuple[str, str, tuple[str, ...]]],
 
 def check_inputs(grid: Grid, specs: Sequence[FlightSpec], *, concurrency: int = 4) -> None:
     """Everything a flight will read, checked before any flies: the grid's own cases' missions
-    and tuning, every scenario at every wind level (scaled here, then read by the plant), every
-    airframe (its parameters and vehicle file, started once on the plant), lockstep support.
-    Raises CampaignInputError naming the first problem."""
+    and tuning, every scenario at every wind level (the plant started once with ``--scenario``
+    and ``--wind-scale``: a paper case's scenario too, which its flights switch in at the step
+    with SIM_WIND_SCEN through the same scaled loader), every airframe (its parameters and
+    vehicle file, started once on the plant), lockstep support. Raises CampaignInputError
+    naming the first problem."""
     from companion.control.tuning import TuningError, load_tuning
     from companion.evaluation.cases import case_mission
-    from companion.evaluation.wind_levels import (ScalingError, scale_scenario,
-                                                  scenario_document, scenario_toml)
+    from companion.evaluation.evaluate import wind_scale_args
     from companion.flight.mission import MissionError
 
     if grid.lockstep and not lockstep_supported():
         raise CampaignInputError("lockstep: this build's plant process has no lockstep mode "
-                                 "yet (fly without --lockstep)")
+                                 "yet (fly with --no-lockstep, or lockstep = false in [run])")
     for name, case in grid.case_defs.items():
         if name not in grid.cases:
             continue
@@ -142,34 +144,25 @@ def check_inputs(grid: Grid, specs: Sequence[FlightSpec], *, concurrency: int = 
         except (TuningError, OSError, ValueError) as e:
             raise CampaignInputError(f"case {name}: profile: {e}") from None
     checks: list[tuple[str, str, tuple[str, ...]]] = []
-    with tempfile.TemporaryDirectory(prefix="campaign-check-") as tmp:
-        pairs = sorted({(s.definition.scenario, s.wind_level, s.case) for s in specs
-                        if not s.definition.paper})
-        seen: set[tuple[str, float]] = set()
-        for scenario, level, case in pairs:
-            if (scenario, level) in seen:
-                continue
-            seen.add((scenario, level))
-            custom = case in grid.case_defs
-            if level == 1.0 and not custom:
-                continue  # a bundled case's own scenario: the plant ships it
-            try:
-                doc = scale_scenario(scenario_document(scenario), level)
-            except ScalingError as e:
-                raise CampaignInputError(f"case {case}, wind level {level:g}: {e}") from None
-            path = Path(tmp) / f"check-{len(checks)}.toml"
-            path.write_text(scenario_toml(doc))
-            checks.append((f"case {case}: scenario {Path(scenario).name} at wind level "
-                           f"{level:g}", str(path) if level != 1.0 else scenario, ()))
-        for name in grid.airframes:
-            if name == DEFAULT_AIRFRAME:
-                continue
-            af = grid.airframe(name)
-            if af.vehicle and not Path(af.vehicle).is_file():
-                raise CampaignInputError(f"airframe {name}: vehicle file "
-                                         f"{Path(af.vehicle).name}: no such file")
-            checks.append((f"airframe {name}", "calm", af.plant_args))
-        problems = asyncio.run(_plant_checks(checks, concurrency)) if checks else []
+    seen: set[tuple[str, float]] = set()
+    for spec in sorted(specs, key=lambda s: (s.definition.scenario, s.wind_level, s.case)):
+        scenario, level = spec.definition.scenario, float(spec.wind_level)
+        if (scenario, level) in seen:
+            continue
+        seen.add((scenario, level))
+        if level == 1.0 and spec.case not in grid.case_defs:
+            continue  # a bundled case's own scenario as the plant ships it
+        checks.append((f"case {spec.case}: scenario {Path(scenario).name} at wind level "
+                       f"{level:g}", scenario, tuple(wind_scale_args(spec))))
+    for name in grid.airframes:
+        if name == DEFAULT_AIRFRAME:
+            continue
+        af = grid.airframe(name)
+        if af.vehicle and not Path(af.vehicle).is_file():
+            raise CampaignInputError(f"airframe {name}: vehicle file "
+                                     f"{Path(af.vehicle).name}: no such file")
+        checks.append((f"airframe {name}", "calm", af.plant_args))
+    problems = asyncio.run(_plant_checks(checks, concurrency)) if checks else []
     if problems:
         raise CampaignInputError(problems[0] if len(problems) == 1 else
                                  f"{len(problems)} problems:\n  " + "\n  ".join(problems))

@@ -4,7 +4,9 @@
 (controller × case × wind level × airframe: n, mean, median, std, IQR, 95 % BCa interval of
 the mean over seeds) and the paired comparisons of every controller with the baseline on the
 same seeds (ratio of means with its interval); companion.evaluation.statistics says what they
-are. :func:`distribution_figure` draws one figure's distributions per cell (box and every seed
+are. A lockstep flight whose plant timed out waiting for a step (``lockstep_timeouts`` > 0: it
+ran free for a while, so it is not the flight its seed names) is listed, counted beside its
+cell's n and left out of every statistic and plot. :func:`distribution_figure` draws one figure's distributions per cell (box and every seed
 as a point) with matplotlib's object API, as companion.evaluation.plot does.
 """
 
@@ -20,7 +22,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from companion.evaluation.campaign_inputs import split_list
-from companion.evaluation.campaign_table import FIGURE_COLUMNS, TableError, read_table
+from companion.evaluation.campaign_table import (FIGURE_COLUMNS, TableError, lockstep_timed_out,
+                                                 read_table, timing_degraded)
 from companion.evaluation.statistics import (CONFIDENCE, RESAMPLES, cell_samples, cell_summaries,
                                              paired_comparisons)
 
@@ -80,17 +83,21 @@ def render_report(rows: Sequence[Mapping[str, str]], *,
     baseline = baseline or ("pid" if "pid" in controllers else (controllers or [""])[0])
     ok = [r for r in rows if r.get("status") == "ok"]
     failed = [r for r in rows if r.get("status") != "ok"]
-    degraded = [r for r in ok if r.get("timing_degraded") not in ("", "0", "0.0", "nan")]
+    timed_out = [r for r in ok if lockstep_timed_out(r)]
+    degraded = [r for r in ok if timing_degraded(r)]
+    measured = [r for r in rows if not lockstep_timed_out(r)]   # what the statistics see
     seeds = sorted({int(float(r["seed"])) for r in rows if r.get("seed")})
-    failed_in: dict[tuple[str, ...], int] = {}
-    for r in failed:
-        cell = tuple(str(r.get(k, "")) for k in ("case", "wind_level", "airframe", "controller"))
-        failed_in[cell] = failed_in.get(cell, 0) + 1
+    failed_in = _per_cell(failed)
+    timed_out_in = _per_cell(timed_out)
     pct = f"{100 * confidence:g} %"
+    marks = "".join(text for n, text in (
+        (len(timed_out), f", {len(timed_out)} with lockstep timeouts (left out of the "
+                         f"statistics)"),
+        (len(degraded), f", {len(degraded)} with degraded timing")) if n)
     lines = [
         "# Campaign report", "",
         f"Table `{table_name}`: {len(rows)} flights, {len(ok)} landed and measured, "
-        f"{len(failed)} failed{f', {len(degraded)} with degraded timing' if degraded else ''}.",
+        f"{len(failed)} failed{marks}.",
         "",
         f"- controllers: {', '.join(controllers)}",
         f"- cases: {', '.join(_order(rows, 'case'))}",
@@ -116,10 +123,19 @@ def render_report(rows: Sequence[Mapping[str, str]], *,
             (r.get("run_id", ""), r.get("outcome", "").replace("|", "/"),
              ", ".join(x for x in (r.get("flight_log"), r.get("truth_log"), r.get("error_log"))
                        if x) or "—") for r in failed])
+    if timed_out:
+        lines += ["", "## Lockstep timeouts", "",
+                  "Flights whose plant waited longer than its lockstep timeout for a step and "
+                  "ran free for a while: not the flight their seed names, so they are left out "
+                  "of every statistic below (counted beside n).", ""]
+        lines += _table(("run", "lockstep timeouts", "logs"), [
+            (r.get("run_id", ""), r.get("lockstep_timeouts", ""),
+             ", ".join(x for x in (r.get("flight_log"), r.get("truth_log")) if x) or "—")
+            for r in timed_out])
     for metric in metrics:
         unit, scale = display_unit(metric)
         u = f" [{unit}]" if unit else ""
-        summaries = cell_summaries(rows, metric, confidence=confidence, resamples=resamples,
+        summaries = cell_summaries(measured, metric, confidence=confidence, resamples=resamples,
                                    seed=seed, method=method)
         lines += ["", f"## {metric}{u}", ""]
         if not summaries:
@@ -128,14 +144,16 @@ def render_report(rows: Sequence[Mapping[str, str]], *,
         body = []
         for cell in _cells_in_order(rows, summaries):
             s = summaries[cell]
-            lost = failed_in.get(cell, 0)
-            body.append((*cell, f"{s.n} (+{lost} failed)" if lost else str(s.n),
+            extra = ", ".join(f"+{k} {what}" for k, what in (
+                (failed_in.get(cell, 0), "failed"), (timed_out_in.get(cell, 0), "timed out"))
+                if k)
+            body.append((*cell, f"{s.n} ({extra})" if extra else str(s.n),
                          _f(s.mean, scale), _f(s.median, scale),
                          _f(s.std, scale), _f(s.iqr, scale),
                          f"{_f(s.ci_low, scale)} – {_f(s.ci_high, scale)}"))
         lines += _table(("case", "wind level", "airframe", "controller", "n", "mean", "median",
                          "std", "IQR", f"{pct} CI of the mean"), body)
-        comps = paired_comparisons(rows, metric, baseline, confidence=confidence,
+        comps = paired_comparisons(measured, metric, baseline, confidence=confidence,
                                    resamples=resamples, seed=seed, method=method)
         if comps:
             lines += ["", f"Paired with {baseline} (ratio of means, {metric}):", ""]
@@ -147,6 +165,14 @@ def render_report(rows: Sequence[Mapping[str, str]], *,
         if figures and metric in figures:
             lines += ["", f"![{metric}]({figures[metric]})"]
     return "\n".join(lines) + "\n"
+
+
+def _per_cell(rows: Sequence[Mapping[str, str]]) -> dict[tuple[str, ...], int]:
+    out: dict[tuple[str, ...], int] = {}
+    for r in rows:
+        cell = tuple(str(r.get(k, "")) for k in ("case", "wind_level", "airframe", "controller"))
+        out[cell] = out.get(cell, 0) + 1
+    return out
 
 
 def _seed_text(seeds: Sequence[int]) -> str:
@@ -166,8 +192,9 @@ def _cells_in_order(rows, cells) -> list[tuple[str, ...]]:
 
 def distribution_figure(rows: Sequence[Mapping[str, str]], metric: str) -> Figure | None:
     """Box plot per cell with every seed drawn as a point (jittered), one panel per case, groups
-    of wind level × airframe along x, one colour per controller. None without data."""
-    samples = cell_samples(rows, metric)
+    of wind level × airframe along x, one colour per controller (lockstep flights that timed
+    out left out). None without data."""
+    samples = cell_samples([r for r in rows if not lockstep_timed_out(r)], metric)
     if not samples:
         return None
     unit, scale = display_unit(metric)

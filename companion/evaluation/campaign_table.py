@@ -24,7 +24,8 @@ from companion.evaluation.cases import FlightResult, FlightSpec
 
 __all__ = ["GRID_COLUMNS", "RESULT_COLUMNS", "FIGURE_COLUMNS", "LOG_COLUMNS", "COLUMNS",
            "NUMERIC_COLUMNS", "TableError", "flight_row", "format_row", "parse_table",
-           "read_table", "existing_rows", "TableWriter", "status_of"]
+           "read_table", "existing_rows", "TableWriter", "status_of", "lockstep_timed_out",
+           "timing_degraded"]
 
 GRID_COLUMNS = ("key", "run_id", "case", "scenario", "mission", "profile", "controller",
                 "wind_level", "airframe", "seed", "speed_factor", "lockstep")
@@ -49,7 +50,7 @@ FIGURE_COLUMNS = tuple(
        "state_age_ms_p50", "state_age_ms_p99", "missed_deadlines", "fallbacks",
        "relaxed_steps", "loop_period_ms_p50", "loop_period_ms_max", "loop_late_share",
        "timing_degraded", "sp_interval_ms_p50", "sp_interval_ms_p99", "sp_jitter_ms",
-       "sp_gap_ms_max", "sp_rejected", "failsafe"])
+       "sp_gap_ms_max", "sp_rejected", "failsafe", "lockstep_timeouts"])
 """Every figure :func:`companion.evaluation.evaluate.measure` returns, in a fixed order
 (tests/test_campaign.py holds it against a real flight's)."""
 LOG_COLUMNS = ("flight_log", "truth_log", "error_log")
@@ -66,6 +67,26 @@ class TableError(ValueError):
 def status_of(result: FlightResult) -> str:
     """``ok`` for a flight that landed and was measured, else ``failed``."""
     return "ok" if result.outcome == "landed" and result.ok else "failed"
+
+
+def _row_number(row: Mapping[str, str], column: str) -> float:
+    try:
+        return float(row.get(column) or "nan")
+    except ValueError:
+        return math.nan
+
+
+def lockstep_timed_out(row: Mapping[str, str]) -> bool:
+    """A lockstep flight whose plant ran free for a while (``lockstep_timeouts`` > 0): not the
+    flight its seed names, so the report marks it and leaves it out of the statistics."""
+    return row.get("lockstep") == "1" and _row_number(row, "lockstep_timeouts") > 0
+
+
+def timing_degraded(row: Mapping[str, str]) -> bool:
+    """A flight without lockstep whose control loop was starved (``timing_degraded``). In
+    lockstep the loop's periods are on the plant's clock, which waits: only a lockstep timeout
+    (:func:`lockstep_timed_out`) says anything about its timing."""
+    return row.get("lockstep") != "1" and _row_number(row, "timing_degraded") > 0
 
 
 def _number(value: object) -> str:

@@ -104,7 +104,7 @@ class FlightSpec:
     """"main", "repeat" (same flight again: reproducibility) or "speed-1" (faithfulness)."""
     wind_level: float = 1.0
     """Scale on the scenario's wind (forces, air velocities, turbulence intensities; 1 = as the
-    scenario has it): companion.evaluation.wind_levels."""
+    scenario has it): the plant's ``--wind-scale`` (docs/plant-server.md)."""
     airframe: str = ""
     """Name of the airframe flown ("" = the case's own vehicle)."""
     plant_args: tuple[str, ...] = ()

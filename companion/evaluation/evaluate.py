@@ -24,7 +24,7 @@ import sys
 import tempfile
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from multiprocessing import get_context
@@ -46,7 +46,8 @@ __all__ = [
     "plan_flights",
     "run_flight",
     "run_flights",
-    "plant_scenario",
+    "wind_scale_args",
+    "timing_lost",
     "simulated_s",
     "measure",
     "main",
@@ -97,7 +98,9 @@ def measure(flight_log: str | Path, truth_log: str | Path, *, tilt_limit_deg: fl
       loop_late_share (of the periods over 1.5 median periods), timing_degraded (0/1, see
       DEGRADED_PERIOD_RATIO and DEGRADED_LATE_SHARE);
     - link: sp_interval_ms_p50/p99, sp_jitter_ms (std of the inter-arrival time),
-      sp_gap_ms_max, sp_rejected, failsafe (0/1).
+      sp_gap_ms_max, sp_rejected, failsafe (0/1), lockstep_timeouts (lockstep waits of the
+      plant that ran out of wall time, from its ground truth: > 0 means the plant ran free for
+      a while and the flight is not the lockstep flight; 0 without lockstep).
     """
     from companion.evaluation.logs import flight_trace, read_flight_log, read_ground_truth
     from companion.evaluation.metrics import disturbance_onsets_s
@@ -226,7 +229,27 @@ def _link_figures(truth) -> dict[str, float]:
     return dict(sp_interval_ms_p50=1e3 * jitter.p50_s, sp_interval_ms_p99=1e3 * jitter.p99_s,
                 sp_jitter_ms=1e3 * jitter.std_s, sp_gap_ms_max=1e3 * jitter.max_s,
                 sp_rejected=float(truth["sp_rejected_count"][-1]) if len(truth) else 0.0,
-                failsafe=float(m.any_true(truth["failsafe"])))
+                failsafe=float(m.any_true(truth["failsafe"])),
+                lockstep_timeouts=float(truth["lockstep_timeouts"][-1])
+                if "lockstep_timeouts" in truth and len(truth) else 0.0)
+
+
+def timing_lost(spec: FlightSpec, figures: Mapping[str, float]) -> str:
+    """Why a measured flight's timing cannot be trusted, or "" if it can. In lockstep: a
+    lockstep timeout (the plant ran free for a while, so the flight is not the one its seed
+    names; the control loop's periods, on the vehicle's clock, are exact otherwise). Without
+    lockstep: a starved control loop (``timing_degraded``: DEGRADED_PERIOD_RATIO,
+    DEGRADED_LATE_SHARE)."""
+    nan = float("nan")
+    if spec.lockstep:
+        n = figures.get("lockstep_timeouts", 0.0)
+        return f"lockstep timed out {n:.0f} times (the plant ran free)" if n > 0 else ""
+    if not figures.get("timing_degraded", 0.0):
+        return ""
+    return (f"timing degraded (longest control period "
+            f"{figures.get('loop_period_ms_max', nan):.0f} ms, "
+            f"{100 * figures.get('loop_late_share', nan):.0f} % of the periods over 1.5x the "
+            f"median)")
 
 
 def mission_final_truth_rows(trace, truth, window_s: float = 1.0) -> np.ndarray:
@@ -324,18 +347,12 @@ class WindAtStep:
         return any(t.endswith(f"scenario: {self.scenario}") for t in self.gcs.statustexts)
 
 
-def plant_scenario(spec: FlightSpec, scenario_dir: Path) -> str:
-    """The plant's ``--scenario`` for ``spec``: the case's scenario, or at a wind level other
-    than 1 a scaled copy written to ``scenario_dir`` (companion.evaluation.wind_levels)."""
-    case = spec.definition
-    if spec.wind_level == 1.0:
-        return case.scenario
-    if case.paper:
-        raise ValueError(f"case {case.name}: its wind is applied at the step by SIM_WIND_SCEN, "
-                         f"which loads only the bundled scenario: no wind level but 1")
-    from companion.evaluation.wind_levels import write_scaled_scenario
-    return str(write_scaled_scenario(case.scenario, spec.wind_level,
-                                     scenario_dir / f"{spec.run_id}.scenario.toml"))
+def wind_scale_args(spec: FlightSpec) -> list[str]:
+    """The plant's ``--wind-scale K`` for ``spec``'s wind level ([] at level 1). The plant
+    scales the wind of every scenario it loads, the ``--scenario`` one and the one a paper case
+    switches in at the step with SIM_WIND_SCEN (docs/plant-server.md)."""
+    level = float(spec.wind_level)
+    return [] if level == 1.0 else ["--wind-scale", f"{level:.12g}"]
 
 
 def _lockstep_kwargs(spec: FlightSpec) -> dict:
@@ -349,8 +366,8 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
 
     Paper cases start the plant calm and apply their wind at the step (see :class:`WindAtStep`);
     the other cases fly in their wind from the plant's start. The plant gets the case's own
-    parameters, then the airframe's (``spec.plant_args``), and the scenario scaled by
-    ``spec.wind_level``.
+    parameters, then the airframe's (``spec.plant_args``), and ``--wind-scale`` with
+    ``spec.wind_level`` (it scales the scenario either way).
     """
     from companion.flight import runner as flight_mod
     from companion.link.plant_process import PlantProcess
@@ -359,10 +376,11 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
     case = spec.definition
     tuning = load_tuning(case.profile)
     at_step = case.paper
-    scenario = "calm" if at_step else plant_scenario(spec, truth_log.parent)
+    scenario = "calm" if at_step else case.scenario
     async with PlantProcess(scenario=scenario,
                             speed_factor=spec.speed_factor, seed=spec.seed, log_path=truth_log,
                             extra_args=["--log-rate-hz", f"{TRUTH_LOG_RATE_HZ:g}",
+                                        *wind_scale_args(spec),
                                         *(a for p in case.plant_params for a in ("--param", p)),
                                         *spec.plant_args],
                             **_lockstep_kwargs(spec)) as plant:
@@ -436,9 +454,10 @@ def simulated_s(truth_log: str | Path) -> float:
 def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> FlightResult:
     """Fly one flight and measure it (in this process). Never raises: errors become outcomes.
 
-    A flight that does not end ``landed``, or whose timing was degraded (a control period
-    longer than DEGRADED_PERIOD_RATIO median periods, or more than DEGRADED_LATE_SHARE of them
-    over 1.5 median periods), is flown again, up to ``retries`` times,
+    A flight that does not end ``landed``, or whose timing was lost (:func:`timing_lost`: in
+    lockstep a lockstep timeout; without it a control period longer than
+    DEGRADED_PERIOD_RATIO median periods, or more than DEGRADED_LATE_SHARE of them over 1.5
+    median periods), is flown again, up to ``retries`` times,
     with the same seed; the outcomes of the failed attempts stay in ``summary["retried"]`` and the
     report lists them. (An unattended benchmark on a shared machine must survive one bad
     moment; it must not hide a controller that cannot fly — a second failure is reported.)
@@ -472,13 +491,10 @@ def run_flight(spec: FlightSpec, log_dir: str | Path, *, retries: int = 1) -> Fl
         fresh = truth_log.exists() and truth_log.stat().st_mtime >= started_wall
         sim = simulated_s(truth_log) if fresh else float("nan")  # not a stale file's
         sim_s += sim if math.isfinite(sim) else 0.0
-        degraded = bool(figures.get("timing_degraded", 0.0))
-        if (outcome == "landed" and not degraded) or attempt == retries:
+        lost = timing_lost(spec, figures) if outcome == "landed" else ""
+        if (outcome == "landed" and not lost) or attempt == retries:
             break
-        failures.append(outcome if outcome != "landed" else
-                        f"landed, timing degraded (longest control period "
-                        f"{figures['loop_period_ms_max']:.0f} ms, "
-                        f"{100 * figures['loop_late_share']:.0f} % of the periods over 1.5x the median)")
+        failures.append(outcome if outcome != "landed" else f"landed, {lost}")
     summary["retried"] = failures
     summary.update(attempts=attempt + 1, cpu_s=_cpu_s() - cpu0, sim_s=sim_s,
                    host=socket.gethostname(),

@@ -71,8 +71,10 @@ class RecordingUI:
 async def fly_on_plant(tmp_path: Path, *, scenario: str = "calm", mission: str = "paper",
                        controller: str = "mpc", config=None, ui: RecordingUI | None = None,
                        side: Callable[[Any, RecordingUI], Awaitable[Any]] | None = None,
-                       speed: float = SPEED, seed: int = 0, plant_args: list[str] | None = None):
-    """Start a plant, fly `mission` on it with `fly`, run `side(plant, ui)` alongside.
+                       speed: float = SPEED, seed: int = 0, plant_args: list[str] | None = None,
+                       lockstep: bool = False):
+    """Start a plant, fly `mission` on it with `fly`, run `side(plant, ui)` alongside
+    (``lockstep``: plant and companion in lockstep; ``speed`` 0 is then full speed).
 
     Returns (summary, plant, side_result); the plant's ground truth is `plant.log_path`.
     """
@@ -83,12 +85,13 @@ async def fly_on_plant(tmp_path: Path, *, scenario: str = "calm", mission: str =
     config = config or fast_config()
     ui = ui or RecordingUI()
     plant = PlantProcess(scenario=scenario, speed_factor=speed, seed=seed,
-                         log_path=tmp_path / "plant.csv", extra_args=plant_args)
+                         log_path=tmp_path / "plant.csv", extra_args=plant_args,
+                         lockstep=lockstep)
     async with plant:
         options = FlightOptions(connect_url=plant.connect_url, mission=load_mission(mission),
                                 controller=controller, tuning=config.tuning,
                                 log_path=tmp_path / "flight.csv", clock="vehicle",
-                                config=config)
+                                config=config, lockstep=lockstep)
         fly_task = asyncio.create_task(fly(options, ui=ui))
         side_result = None
         if side is not None:

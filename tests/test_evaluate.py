@@ -15,7 +15,6 @@ import pytest
 from companion.evaluation import evaluate, plot
 from companion.evaluation.report import CHECK_TOLERANCE
 
-SPEED_FACTOR = evaluate.DEFAULT_SPEED_FACTOR  # the faithful speed of docs/evaluation.md
 CASES = "paper-constant"
 CONTROLLERS = "mpc,mpc-offset-free"
 
@@ -23,11 +22,9 @@ CONTROLLERS = "mpc,mpc-offset-free"
 @pytest.fixture(scope="module")
 def evaluation(tmp_path_factory):
     out = tmp_path_factory.mktemp("evaluation")
-    # One flight at a time: two flights (each a plant at speed 2 and a companion) on two cores
-    # starve each other now and then, and the paper case is flown at a plain 10 Hz.
+    # In lockstep (the default): two flights at once on two cores change nothing in them.
     code = evaluate.main(["--case", CASES, "--controller", CONTROLLERS, "--checks", "repeat",
-                          "--jobs", "1", "--speed-factor", f"{SPEED_FACTOR:g}",
-                          "--out", str(out / "docs"), "--logs", str(out / "logs")])
+                          "--jobs", "2", "--out", str(out / "docs"), "--logs", str(out / "logs")])
     data = json.loads((out / "docs" / "results.json").read_text())
     return code, out, data
 
@@ -66,9 +63,10 @@ def test_same_seed_gives_the_same_steady_state_error(evaluation):
     (check,) = data["checks"]
     assert (check["check"], check["case"], check["controller"]) == (
         "repeat", "paper-constant", "mpc-offset-free")
-    # The claim's figure within its documented tolerance; the other figures of the check are
-    # reported in results.md (a step response amplifies timing noise more: docs/evaluation.md).
+    # In lockstep the same seed is the same flight: every figure of the check is equal
     assert check["delta"]["ss_error_3d_m"] <= CHECK_TOLERANCE["ss_error_3d_m"], check["delta"]
+    assert all(v in (0.0, None) for v in check["delta"].values()), check["delta"]
+    assert sum(v == 0.0 for v in check["delta"].values()) > 5    # None: a figure undefined in both
 
 
 def test_report_tables_and_figures(evaluation):
@@ -77,7 +75,8 @@ def test_report_tables_and_figures(evaluation):
     assert "### paper-constant" in md
     verdicts = re.findall(r"\| 10–90 % rise time.*\| (\*\*(?:not )?met\*\*) \|", md)
     assert len(verdicts) == 1  # the paper table states it, met or not
-    assert f"--speed-factor {SPEED_FACTOR:g}" in md and "## Timing" in md
+    assert "in lockstep (as fast as the CPU allows" in md and "## Timing" in md
+    assert f"--controller {CONTROLLERS} --seed 0 --speed-factor 0`" in md
     for name in ("fig4a-positions.png", "fig4b-inputs.png", "controllers-paper-constant.png"):
         assert (out / "docs" / "figures" / name).read_bytes()[:4] == b"\x89PNG"
     paper = data["paper"]["paper-constant"]

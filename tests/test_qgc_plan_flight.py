@@ -1,7 +1,7 @@
 """A real QGC plan flown end to end on the bundled plant (real MAVSDK, real plant server), checked
 on the plant's ground truth: straight up first, every waypoint reached, the clamped speed kept,
 landed at the plan's end; and a plan refused before arming when the vehicle is far from its
-planned home."""
+planned home. In lockstep at full speed (the flight is the same at any load)."""
 
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ BOX = PLANS / "MC_mission_box.plan"
 
 def test_px4_box_plan_flies_as_planned_on_the_plant(tmp_path):
     config = fast_config()
-    summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, mission=str(BOX), speed=4.0,
-                                                 config=config))
+    summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, mission=str(BOX), speed=0.0,
+                                                 config=config, lockstep=True))
     assert summary.outcome == "landed", summary.events
     assert summary.mission_completed
     assert any("clamped" in e for e in summary.events)       # QGC's 5 m/s hoverSpeed
@@ -50,7 +50,7 @@ def test_px4_box_plan_flies_as_planned_on_the_plant(tmp_path):
 def test_plan_refused_before_arming_far_from_its_planned_home(tmp_path):
     # The plant's home 111 m north of the plan's plannedHomePosition
     summary, plant, _ = asyncio.run(fly_on_plant(
-        tmp_path, mission=str(BOX), speed=4.0,
+        tmp_path, mission=str(BOX), speed=0.0, lockstep=True,
         plant_args=["--home", "47.398742,8.545594,488"]))
     assert summary.outcome.startswith("refused"), summary.outcome
     assert "plannedHomePosition" in summary.outcome and "--reanchor" in summary.outcome

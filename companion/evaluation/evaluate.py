@@ -26,12 +26,13 @@ import time
 import traceback
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
+from companion.flight.config import AppConfig, SafetyConfig
 from companion.evaluation.cases import (CASES, CONTROLLERS, HOVER_S, Case, FlightResult,
                                        FlightSpec, case_mission, flies)
 
@@ -55,6 +56,11 @@ __all__ = [
 
 DEFAULT_SPEED_FACTOR = 2.0
 """Plant speed factor of the default run (see docs/evaluation.md for why it is faithful)."""
+LOCKSTEP_SPEEDUP = 5.0
+"""Simulated s per wall s of a flight in lockstep at full speed, roughly (for scheduling)."""
+FLIGHT_CONFIG = AppConfig(safety=replace(SafetyConfig(), reattach_timeout_s=5.0))
+"""The app config of an evaluation flight: the defaults, but a vehicle that vanished (its plant
+died: each flight has its own, which does not come back) is given up after 5 s, not 30."""
 DEFAULT_JOBS = 2
 """Flights in parallel by default (this project's reference machine has 2 cores)."""
 TRUTH_LOG_RATE_HZ = 100.0
@@ -390,7 +396,8 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
             options = flight_mod.FlightOptions(
                 connect_url=plant.connect_url, mission=case_mission(case.mission),
                 controller=spec.controller, tuning=tuning, log_path=flight_log,
-                clock="vehicle", comments=(("scenario", case.scenario), ("seed", str(spec.seed)),
+                clock="vehicle", config=FLIGHT_CONFIG,
+                comments=(("scenario", case.scenario), ("seed", str(spec.seed)),
                                            ("case", case.name),
                                            ("wind_level", f"{spec.wind_level:g}"),
                                            ("airframe", spec.airframe or "case")),
@@ -534,17 +541,19 @@ def run_flights(specs: Sequence[FlightSpec], log_dir: str | Path, *, jobs: int,
 
 
 def plan_flights(cases: Sequence[str], controllers: Sequence[str], seeds: Sequence[int],
-                 speed_factor: float, checks: Sequence[str]) -> list[FlightSpec]:
+                 speed_factor: float, checks: Sequence[str], *,
+                 lockstep: bool = False) -> list[FlightSpec]:
     """The flights of an evaluation: every case × controller × seed, then the checks.
 
     Checks fly one controller — offset-free MPC if selected (the most sensitive to timing: its
     observer integrates every delay), else the first — at the first seed again, on the first
     case of each of the first two kinds selected (the paper's step, then a hover): ``repeat``
     at the same speed factor (reproducibility), ``speed-1`` in real time (faithfulness of the
-    speed factor).
+    speed factor). With ``lockstep`` every flight is a lockstep flight (speed factor 0: as fast
+    as the CPU allows), and the checks must come out identical.
     """
-    specs = [FlightSpec(c, ctl, s, speed_factor) for c in cases for ctl in controllers
-             for s in seeds if flies(CASES[c], ctl)]
+    specs = [FlightSpec(c, ctl, s, speed_factor, lockstep=lockstep) for c in cases
+             for ctl in controllers for s in seeds if flies(CASES[c], ctl)]
     firsts: dict[str, str] = {}
     for c in cases:
         firsts.setdefault(CASES[c].kind, c)
@@ -555,9 +564,11 @@ def plan_flights(cases: Sequence[str], controllers: Sequence[str], seeds: Sequen
             raise ValueError(f"unknown check {check!r}")
         for case in check_cases:
             if check == "repeat":
-                specs.append(FlightSpec(case, checked, seeds[0], speed_factor, "repeat"))
+                specs.append(FlightSpec(case, checked, seeds[0], speed_factor, "repeat",
+                                        lockstep=lockstep))
             elif speed_factor != 1.0:
-                specs.append(FlightSpec(case, checked, seeds[0], 1.0, "speed-1"))
+                specs.append(FlightSpec(case, checked, seeds[0], 1.0, "speed-1",
+                                        lockstep=lockstep))
     return specs
 
 
@@ -565,7 +576,7 @@ def _expected_wall_s(spec: FlightSpec) -> float:
     """Rough wall time of a flight (for scheduling the longest first)."""
     sim_s = {"step": 21.0, "hover": 12.0 + HOVER_S, "waypoints": 41.0}.get(
         spec.definition.kind, 30.0)
-    return sim_s / spec.speed_factor
+    return sim_s / (spec.speed_factor or LOCKSTEP_SPEEDUP)
 
 
 def _split_list(values: Sequence[str] | None, allowed: Sequence[str], what: str) -> list[str]:
@@ -603,9 +614,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=DEFAULT_JOBS, metavar="J",
                         help=f"flights in parallel, each with its own plant and ports "
                              f"(default {DEFAULT_JOBS})")
-    parser.add_argument("--speed-factor", type=float, default=DEFAULT_SPEED_FACTOR,
-                        metavar="S", help=f"plant speed factor (default "
-                                          f"{DEFAULT_SPEED_FACTOR:g})")
+    parser.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True,
+                        help="the plant waits for the companion's steps: the same flight at "
+                             "any machine load, as fast as the CPU allows (default on); "
+                             "--no-lockstep runs each plant on its own clock at --speed-factor")
+    parser.add_argument("--speed-factor", type=float, default=None,
+                        metavar="S", help=f"plant speed factor (default 0 in lockstep: as "
+                                          f"fast as the CPU allows, a cap if > 0; "
+                                          f"{DEFAULT_SPEED_FACTOR:g} without)")
     parser.add_argument("--checks", default="repeat,speed-1", metavar="LIST",
                         help="comma-separated: repeat (fly again, same seed), speed-1 (fly "
                              "again at speed factor 1), or none (default repeat,speed-1)")
@@ -620,15 +636,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cases = _split_list(args.case, list(CASES), "case")
     controllers = _split_list(args.controller, CONTROLLERS, "controller")
-    if args.seeds < 1 or args.jobs < 1 or not args.speed_factor > 0:
-        parser.error("--seeds and --jobs must be >= 1 and --speed-factor > 0")
+    if args.speed_factor is None:
+        args.speed_factor = 0.0 if args.lockstep else DEFAULT_SPEED_FACTOR
+    if args.seeds < 1 or args.jobs < 1 or not math.isfinite(args.speed_factor) \
+            or args.speed_factor < 0 or (args.speed_factor == 0 and not args.lockstep):
+        parser.error("--seeds and --jobs must be >= 1 and --speed-factor > 0 (or 0 with "
+                     "--lockstep: as fast as the CPU allows)")
     checks = [] if args.checks.strip() in ("", "none") else [
         c.strip() for c in args.checks.split(",") if c.strip()]
     for c in checks:
         if c not in ("repeat", "speed-1"):
             parser.error(f"--checks: unknown check {c!r} (repeat, speed-1 or none)")
     seeds = list(range(args.seed, args.seed + args.seeds))
-    specs = plan_flights(cases, controllers, seeds, args.speed_factor, checks)
+    specs = plan_flights(cases, controllers, seeds, args.speed_factor, checks,
+                         lockstep=args.lockstep)
     words = list(argv if argv is not None else sys.argv[1:])
     # Record the command without this machine's paths.
     command = " ".join(["companion evaluate"] + [
@@ -641,8 +662,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     t0 = time.monotonic()
     load_start = os.getloadavg()[0]
-    print(f"companion evaluate: {len(specs)} flights, {args.jobs} in parallel, speed factor "
-          f"{args.speed_factor:g}", flush=True)
+    print(f"companion evaluate: {len(specs)} flights, {args.jobs} in parallel, "
+          f"{'lockstep, ' if args.lockstep else ''}speed factor {args.speed_factor:g}",
+          flush=True)
     with tempfile.TemporaryDirectory(prefix="companion-evaluate-") as tmp:
         log_dir = args.logs if args.logs is not None else Path(tmp)
         results = run_flights(specs, log_dir, jobs=args.jobs, retries=args.retries,
@@ -650,6 +672,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         wall_s = time.monotonic() - t0
         from companion.evaluation.report import EvaluationRun, write_outputs
         run = EvaluationRun(command=command, speed_factor=args.speed_factor, jobs=args.jobs,
+                            lockstep=args.lockstep,
                             seeds=seeds, cases=cases, controllers=controllers,
                             wall_s=wall_s, results=results,
                             load_average=(load_start, os.getloadavg()[0]))

@@ -85,6 +85,8 @@ class EvaluationRun:
     commit: str = field(default="")
     load_average: tuple[float, float] = (float("nan"), float("nan"))
     """The machine's 1-minute load average when the run started and when it ended."""
+    lockstep: bool = False
+    """Every flight in lockstep (the plant waits for the companion's steps)."""
 
 
 @dataclass(frozen=True)
@@ -297,11 +299,20 @@ def _seeds_text(run: EvaluationRun) -> str:
     return f"seed {s[0]}" if len(s) == 1 else f"seeds {s[0]}–{s[-1]} ({len(s)})"
 
 
+def _pace_text(run: EvaluationRun) -> str:
+    if not run.lockstep:
+        return f"plant speed factor {run.speed_factor:g}"
+    cap = "as fast as the CPU allows" if run.speed_factor == 0 else \
+        f"at most {run.speed_factor:g}x real time"
+    return f"in lockstep ({cap}: the plant waits for each control step)"
+
+
 def _case_command(run: EvaluationRun, case: str, controllers: Sequence[str]) -> str:
     seeds = f" --seed {run.seeds[0]}" + (f" --seeds {len(run.seeds)}" if len(run.seeds) > 1
                                          else "")
-    return (f"`companion evaluate --case {case} --controller {','.join(controllers)}{seeds} "
-            f"--speed-factor {run.speed_factor:g}`")
+    mode = "" if run.lockstep else " --no-lockstep"
+    return (f"`companion evaluate --case {case} --controller {','.join(controllers)}{seeds}"
+            f"{mode} --speed-factor {run.speed_factor:g}`")
 
 
 def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
@@ -316,7 +327,7 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
         "",
         f"- Command: `{run.command}`" + (f" (commit {run.commit})" if run.commit else ""),
         f"- {len(run.results)} flights ({len(main)} in the tables, the rest are checks), "
-        f"{run.jobs} in parallel, plant speed factor {run.speed_factor:g}, {_seeds_text(run)}; "
+        f"{run.jobs} in parallel, {_pace_text(run)}, {_seeds_text(run)}; "
         f"{run.wall_s:.0f} s wall; 1-minute load average {run.load_average[0]:.1f} at the "
         f"start, {run.load_average[1]:.1f} at the end (2 cores).",
         "- Every flight: bundled plant server ⇄ MAVLink (UDP 127.0.0.1) ⇄ MAVSDK ⇄ "
@@ -472,7 +483,7 @@ def render_markdown(run: EvaluationRun, figures: Sequence[str] = ()) -> str:
 
     # Timing.
     lines += ["## Timing", "",
-              f"Per controller over its flights at speed factor {run.speed_factor:g} (solve "
+              f"Per controller over its flights, {_pace_text(run)} (solve "
               "and state age are wall milliseconds; the loop rate is per second of vehicle "
               "time; setpoint inter-arrival is measured at the plant, in simulated time, from "
               "the ground-truth `sp_rx_t_s`, and includes MAVSDK's own 20 Hz re-sends; the attitude "

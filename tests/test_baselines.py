@@ -17,7 +17,10 @@ def test_acceleration_to_tilt_signs_and_tilt_limit():
     roll, pitch, dc = _acceleration_to_input(np.array([1.0, 0.0, 0.0]), 1.0, math.radians(45))
     assert pitch == pytest.approx(-1.0 / GRAVITY_MPS2) and abs(roll) < 1e-12  # north: nose down
     roll, pitch, dc = _acceleration_to_input(np.array([0.0, 1.0, -2.0]), 2.0, math.radians(45))
-    assert roll == pytest.approx(1.0 / GRAVITY_MPS2) and dc == 4.0  # east: right roll; up: dc = -m a_d
+    assert roll > 0 and dc == 4.0  # east: right roll; up: more thrust (dc = -m a_d)
+    # PX4 projects the collective on the tilted direction: climbing at 2 m/s^2, the direction
+    # (0, -1, g) gives (g + 2) / g m/s^2 east
+    assert roll * GRAVITY_MPS2 == pytest.approx((GRAVITY_MPS2 + 2.0) / GRAVITY_MPS2)
     # PX4's tilt limit on the thrust direction: 20 deg at most, whatever is asked
     roll, pitch, _ = _acceleration_to_input(np.array([100.0, 0.0, 0.0]), 1.0, math.radians(20))
     assert math.degrees(math.atan(-pitch)) == pytest.approx(20.0, abs=1e-9)

@@ -99,8 +99,9 @@ def test_qgc_square_is_refused_by_the_configured_box_before_connecting():
     m = load_mission(PLANS / "simple_square.plan")
     north, east = _flat(47.398742, 8.546594)
     assert m.waypoints[1].pos_ned_m[:2] == pytest.approx((north, east), abs=0.01)
-    with pytest.raises(MissionError, match=r"waypoints\[1\] at NED \(111\.2, 75\.\d, -20\.0\) "
-                                           r"m is outside the configured geofence box"):
+    with pytest.raises(MissionError, match=r"mission\.items\[1\] \(waypoint\) at NED "
+                                           r"\(111\.2, 75\.\d, -20\.0\) m is outside the "
+                                           r"configured geofence box"):
         prepare_mission(m, AppConfig())
     wide = AppConfig(geofence=GeofenceConfig(north_m=(-150, 150), east_m=(-150, 150)))
     ready = prepare_mission(m, wide)
@@ -120,11 +121,13 @@ def test_change_speed_applies_to_later_legs_and_minus_one_resets(tmp_path):
 
 
 def test_loiter_time_holds_and_without_a_position_stays_put(tmp_path):
-    items = [TAKEOFF, _wp(4, 2, 6), _item(19, [7.5, 0, 0, 0, 0, 0, 6])]
+    heading = _item(16, [0, 0, 0, 90.0, *_at(4, 2), 6])
+    items = [TAKEOFF, heading, _item(19, [7.5, 0, 0, 0, 0, 0, 6])]
     m = load_mission(_plan(tmp_path, items))
     loiter = m.waypoints[-1]
     assert loiter.kind == "loiter" and loiter.hold_s == 7.5
     assert loiter.pos_ned_m == pytest.approx(m.waypoints[1].pos_ned_m)
+    assert loiter.yaw_deg == 90.0       # its param4 (QGC writes 0) is not a heading
 
 
 def test_rtl_returns_to_the_nearest_of_home_and_rally_points(tmp_path):
@@ -168,7 +171,8 @@ def _square(half: float, inclusion: bool, center=(0.0, 0.0)) -> dict:
 
 def test_plan_fence_refuses_a_waypoint_outside_an_inclusion_polygon(tmp_path):
     items = [TAKEOFF, _wp(8, 0, 5), _wp(12, 0, 5)]
-    with pytest.raises(MissionError, match=r"leg to waypoints\[2\].*outside inclusion polygon 0"):
+    with pytest.raises(MissionError, match=r"leg to mission\.items\[2\].*outside inclusion "
+                                           r"polygon 0"):
         load_mission(_plan(tmp_path, items, fence={"polygons": [_square(10, True)]}))
     m = load_mission(_plan(tmp_path, items[:2], fence={"polygons": [_square(10, True)]}))
     assert len(m.fence.zones) == 1 and m.fence.contains((8.0, 0.0))
@@ -220,6 +224,29 @@ def test_a_plan_flies_where_it_was_planned(tmp_path):
     lat, lon = _at(20.0, 0.0)
     placed = place_mission(m, AppConfig(), lat, lon, HOME[2])
     assert any("20.0 m from the plan's plannedHomePosition" in n for n in placed.notes)
+
+
+def test_takeoff_and_rtl_are_where_the_vehicle_took_off_not_the_planned_home(tmp_path):
+    items = [TAKEOFF, _wp(10, 0, 5), _item(20, [0] * 7, frame=2)]
+    rally = [[*_at(60, 0), 10.0]]
+    m = load_mission(_plan(tmp_path, items, rally=rally))
+    lat, lon = _at(0.0, 30.0)          # took off 30 m east of the planned home
+    placed = place_mission(m, AppConfig(), lat, lon, HOME[2])
+    takeoff, wp, rtl = placed.waypoints
+    assert takeoff.pos_ned_m[:2] == pytest.approx((0.0, 0.0))          # straight up from here
+    assert wp.pos_ned_m[:2] == pytest.approx((10.0, -30.0), abs=0.01)  # where it was planned
+    # home is the launch point, 31.6 m from the last waypoint; the rally point, (60, -30) m
+    # from here, is 50 m from it
+    assert rtl.pos_ned_m[:2] == pytest.approx((0.0, 0.0))
+
+
+def test_a_plan_fence_is_checked_again_from_the_real_takeoff_point(tmp_path):
+    circle = {"inclusion": True, "version": 1, "circle": {"center": list(_at(0, 0)),
+                                                          "radius": 20.0}}
+    m = load_mission(_plan(tmp_path, [TAKEOFF, _wp(5, 0, 5)], fence={"circles": [circle]}))
+    lat, lon = _at(0.0, 30.0)          # outside the fence: the climb would start outside it
+    with pytest.raises(MissionError, match=r"the climb .* outside inclusion circle 0"):
+        place_mission(m, AppConfig(), lat, lon, HOME[2])
 
 
 def test_far_from_the_planned_home_refused_unless_reanchored(tmp_path):
@@ -286,6 +313,9 @@ def test_mission_time_waits_at_a_waypoint_until_the_vehicle_arrives():
         m.advance(_obs(t, (min(max(t - 4.0, 0.0), 8.5), 0.0, -5.0)))
     assert m.mission_time(13.9) == pytest.approx(10.0)           # held at the gate
     assert m.reference(13.9)[0][:3] == pytest.approx((10.0, 0.0, -5.0))
+    preview = m.horizon(13.9, 0.1, 21)                            # and so is its preview
+    assert preview[:, :3] == pytest.approx(np.tile((10.0, 0.0, -5.0), (21, 1)))
+    assert preview[:, 3:] == pytest.approx(np.zeros((21, 3)))
     m.advance(_obs(14.0, (9.2, 0.0, -5.0)))                       # within 1 m: open
     assert m.mission_paused_s == pytest.approx(4.0, abs=0.11)
     # The 3 s hold counts from the arrival: still at waypoint 1 at 16.9 s

@@ -148,7 +148,7 @@ class PidController:
         # anti-windup
         if (u[2] >= t.u_max[2] and vel_err[2] <= 0.0) or (u[2] <= t.u_min[2] and vel_err[2] >= 0.0):
             vel_err[2] = 0.0  # thrust saturated in the direction the error asks for
-        produced_xy = _horizontal_acceleration(u, t.mass_kg)
+        produced_xy = _horizontal_acceleration(u)
         acc_xy = acc_sp[:2]
         limited_xy = produced_xy if acc_xy @ acc_xy > produced_xy @ produced_xy else acc_xy
         vel_err[:2] -= (2.0 / self._vel_p[0]) * (acc_xy - limited_xy)
@@ -181,18 +181,20 @@ def _acceleration_to_input(acc_sp_ned: np.ndarray, mass_kg: float, tilt_max_rad:
     """PX4's acceleration control: the thrust direction (-a_n, -a_e, g) with its tilt limited
     (``tilt_max_rad``, PX4's limitTilt), then the input that asks the setpoint conversion
     (companion.control.setpoint, thrust vector) for the horizontal acceleration of that
-    direction: ``(a_e / g, -a_n / g, -m a_d)``."""
+    direction with the vertical acceleration a_d: ``(a_e / g, -a_n / g, -m a_d)``."""
     body_z = np.array([-acc_sp_ned[0], -acc_sp_ned[1], GRAVITY_MPS2])
     body_z /= np.linalg.norm(body_z)
     tilt = math.acos(min(1.0, body_z[2]))
     if tilt > tilt_max_rad:
         horizontal = body_z[:2] / np.linalg.norm(body_z[:2])
         body_z = np.array([*(horizontal * math.sin(tilt_max_rad)), math.cos(tilt_max_rad)])
-    a_n, a_e = -GRAVITY_MPS2 * body_z[:2] / body_z[2]
+    # the collective thrust along that direction that gives a_d vertically, as PX4 projects
+    # it: the horizontal acceleration it then gives grows with the vertical one
+    a_n, a_e = -(GRAVITY_MPS2 - acc_sp_ned[2]) * body_z[:2] / body_z[2]
     return np.array([a_e / GRAVITY_MPS2, -a_n / GRAVITY_MPS2, -mass_kg * acc_sp_ned[2]])
 
 
-def _horizontal_acceleration(u: np.ndarray, mass_kg: float) -> np.ndarray:
+def _horizontal_acceleration(u: np.ndarray) -> np.ndarray:
     """Horizontal NED acceleration (m/s^2) that ``u`` asks for (the setpoint conversion gives
     exactly the linear model's)."""
     roll, pitch, _ = u

@@ -60,6 +60,11 @@ class Waypoint:
     """What the plan item was: waypoint, takeoff, loiter, land (fly there to land) or rtl."""
     amsl: bool = False
     """Its altitude was given AMSL in a plan (re-referenced by `anchor_plan`)."""
+    at_takeoff: bool = False
+    """Horizontally at the takeoff point, wherever that is (a plan's NAV_TAKEOFF without
+    latitude/longitude): not moved by `anchor_plan`."""
+    item_index: int | None = None
+    """The index of the plan item it came from (messages name the item)."""
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,11 @@ class Mission:
     @property
     def start(self) -> Waypoint:
         return self.waypoints[0]
+
+    def label(self, i: int) -> str:
+        """How messages name waypoint ``i``: its plan item, or its index."""
+        k = self.waypoints[i].item_index
+        return f"waypoints[{i}]" if k is None else f"mission.items[{k}] ({self.waypoints[i].kind})"
 
 
 _BUNDLED = ("paper", "square", "hover")
@@ -268,16 +278,18 @@ def _plan_mission(plan: Plan, source: str) -> Mission:
         here = waypoints[-1].pos_ned_m if waypoints else (0.0, 0.0, 0.0)
         if item.command == NAV_RETURN_TO_LAUNCH:
             last_item = item
-            north, east = _nearest_return_point(plan, here)
+            north, east = nearest_return_point(plan.rally_m, here)
             waypoints.append(Waypoint((north, east, here[2]), yaw, 0.0, speed,
-                                      acceptance_m=PX4_ACCEPTANCE_M, kind="rtl"))
+                                      acceptance_m=PX4_ACCEPTANCE_M, kind="rtl",
+                                      item_index=item.index))
             continue
         if item.command == NAV_LAND:
             last_item = item
             north, east = item.north_east_m or here[:2]
             if math.dist((north, east), here[:2]) > 0.1:   # fly there first, then land
                 waypoints.append(Waypoint((north, east, here[2]), yaw, 0.0, speed,
-                                          acceptance_m=PX4_ACCEPTANCE_M, kind="land"))
+                                          acceptance_m=PX4_ACCEPTANCE_M, kind="land",
+                                          item_index=item.index))
             continue
         north, east = item.north_east_m or (here[:2] if waypoints else (0.0, 0.0))
         assert item.height_m is not None
@@ -285,7 +297,8 @@ def _plan_mission(plan: Plan, source: str) -> Mission:
             "loiter" if item.command == NAV_LOITER_TIME else "waypoint")
         waypoints.append(Waypoint(
             (north, east, -item.height_m), yaw, item.hold_s, speed if waypoints else 0.0,
-            acceptance_m=item.acceptance_m or PX4_ACCEPTANCE_M, kind=kind, amsl=item.amsl))
+            acceptance_m=item.acceptance_m or PX4_ACCEPTANCE_M, kind=kind, amsl=item.amsl,
+            at_takeoff=not waypoints and item.north_east_m is None, item_index=item.index))
     if not waypoints:
         raise PlanError("no waypoint items")
     mission = Mission(name=Path(source).stem, waypoints=tuple(waypoints), source=source,
@@ -298,10 +311,12 @@ def _plan_mission(plan: Plan, source: str) -> Mission:
     return mission
 
 
-def _nearest_return_point(plan: Plan, here: tuple[float, float, float]) -> tuple[float, float]:
-    """PX4's RTL destination (RTL_TYPE 0): home or the rally point nearest to ``here``."""
-    candidates = [(0.0, 0.0)] + [(n, e) for n, e, _ in plan.rally_m]
-    return min(candidates, key=lambda p: math.dist(p, here[:2]))
+def nearest_return_point(rally_ned_m: Sequence[tuple[float, float, float]],
+                         here: Sequence[float]) -> tuple[float, float]:
+    """PX4's RTL destination (RTL_TYPE 0): home (0, 0: where the vehicle took off) or the rally
+    point nearest to ``here``, north/east m."""
+    candidates = [(0.0, 0.0)] + [(n, e) for n, e, _ in rally_ned_m]
+    return min(candidates, key=lambda p: math.dist(p, tuple(here[:2])))
 
 
 def flight_path(mission: Mission) -> list[tuple[float, float, float]]:
@@ -321,7 +336,7 @@ def fence_breach(mission: Mission) -> str | None:
         why = mission.fence.leg_breach(a[:2], b[:2])
         if why is not None:
             what = ("the climb" if i == 0 else "the move to the start" if i == 1
-                    else f"the leg to waypoints[{i - 1}]")
+                    else f"the leg to {mission.label(i - 1)}")
             return (f"geofence: {what} ({b[0]:.1f}, {b[1]:.1f}) m {why} of the plan's fence "
                     "(PX4 refuses such a mission at upload)")
     for k, (n, e, _) in enumerate(mission.rally_ned_m):
@@ -335,7 +350,7 @@ def box_breach(mission: Mission, box: "BoxLike") -> str | None:
     point), or None. The box is convex: its corners suffice."""
     for i, point in enumerate(flight_path(mission)):
         if not box.contains(point):
-            what = "the top of the climb" if i == 1 else f"waypoints[{i - 2}]" if i > 1 \
+            what = "the top of the climb" if i == 1 else mission.label(i - 2) if i > 1 \
                 else "the takeoff point"
             n, e, d = point
             return (f"mission {mission.source}: {what} at NED ({n:.1f}, {e:.1f}, {d:.1f}) m "
@@ -387,12 +402,17 @@ def anchor_plan(mission: Mission, takeoff_lat_deg: float, takeoff_lon_deg: float
             f"plannedHomePosition (more than {HOME_REFUSE_M:g} m): its waypoints would be flown "
             "from here; fly it with --reanchor to fly the plan relative to the takeoff point")
     d_alt = takeoff_amsl_m - home[2]
-    moved = tuple(replace(wp, pos_ned_m=(wp.pos_ned_m[0] - north, wp.pos_ned_m[1] - east,
-                                         wp.pos_ned_m[2] + (d_alt if wp.amsl else 0.0)))
-                  for wp in mission.waypoints)
-    anchored = replace(mission, waypoints=moved, fence=mission.fence.shifted(-north, -east),
-                       rally_ned_m=tuple((n - north, e - east, d) for n, e, d in
-                                         mission.rally_ned_m))
+    rally = tuple((n - north, e - east, d) for n, e, d in mission.rally_ned_m)
+    moved: list[Waypoint] = []
+    for wp in mission.waypoints:
+        n, e, d = wp.pos_ned_m
+        if not wp.at_takeoff:
+            n, e = n - north, e - east
+        if wp.kind == "rtl":    # home is where the vehicle took off: nearest again from here
+            n, e = nearest_return_point(rally, moved[-1].pos_ned_m)
+        moved.append(replace(wp, pos_ned_m=(n, e, d + (d_alt if wp.amsl else 0.0))))
+    anchored = replace(mission, waypoints=tuple(moved),
+                       fence=mission.fence.shifted(-north, -east), rally_ned_m=rally)
     warning = (f"the vehicle is {offset:.1f} m from the plan's plannedHomePosition: flying the "
                "plan where it was planned") if offset > HOME_WARN_M else None
     return Anchoring(_validated(anchored), offset, warning)
@@ -405,7 +425,7 @@ def clamp_speeds(mission: Mission, max_speed_mps: float) -> tuple[Mission, list[
     waypoints = []
     for i, wp in enumerate(mission.waypoints):
         if wp.speed_mps > max_speed_mps:
-            warnings.append(f"waypoints[{i}]: speed {wp.speed_mps:g} m/s clamped to the "
+            warnings.append(f"{mission.label(i)}: speed {wp.speed_mps:g} m/s clamped to the "
                             f"vehicle's {max_speed_mps:g} m/s")
             wp = replace(wp, speed_mps=max_speed_mps)
         waypoints.append(wp)

@@ -9,7 +9,7 @@ from dataclasses import replace
 
 from companion.flight.config import AppConfig
 from companion.flight.mission import (Mission, MissionError, anchor_plan, box_breach,
-                                      clamp_speeds)
+                                      clamp_speeds, fence_breach)
 
 SPEED_MARGIN = 0.8
 """A leg's speed is at most this share of the controller's velocity bound
@@ -22,7 +22,8 @@ def max_mission_speed_mps(config: AppConfig) -> float:
 
 def prepare_mission(mission: Mission, config: AppConfig) -> Mission:
     """The mission with its speeds clamped (a warning per leg) and checked against the
-    config's geofence box; MissionError on a breach. Run at load, before connecting."""
+    config's geofence box; MissionError on a breach. Run by the CLI before connecting (a clear
+    error, rc 2) and again by the flight's preflight for any caller (idempotent)."""
     mission, warnings = clamp_speeds(mission, max_mission_speed_mps(config))
     breach = box_breach(mission, config.geofence)
     if breach is not None:
@@ -34,12 +35,13 @@ def place_mission(mission: Mission, config: AppConfig, takeoff_lat_deg: float,
                   takeoff_lon_deg: float, takeoff_amsl_m: float, *,
                   reanchor: bool = False) -> Mission:
     """At preflight, with the vehicle's position known: a plan moved to the takeoff point
-    (see `anchor_plan`) and checked again against the box; MissionError if the vehicle is too
-    far from the planned home or the moved mission leaves the box."""
+    (see `anchor_plan`) and checked again against the box and its own fence (the climb now
+    starts where the vehicle stands); MissionError if the vehicle is too far from the planned
+    home or the moved mission leaves either."""
     anchored = anchor_plan(mission, takeoff_lat_deg, takeoff_lon_deg, takeoff_amsl_m,
                            reanchor=reanchor)
     placed = anchored.mission
-    breach = box_breach(placed, config.geofence)
+    breach = box_breach(placed, config.geofence) or fence_breach(placed)
     if breach is not None:
         raise MissionError(f"{breach} (after placing the plan at the takeoff point, "
                            f"{anchored.offset_m:.1f} m from its plannedHomePosition)")

@@ -161,6 +161,8 @@ def _item(item: object, i: int, home: tuple[float, float, float]) -> PlanItem:
     if command == NAV_RETURN_TO_LAUNCH:
         return PlanItem(i, command, None, None)
     hold, radius, _, yaw, lat, lon, alt = params
+    if command == NAV_LOITER_TIME:
+        yaw = None      # its param4 is a cross-track setting, not a heading
     yaw = None if yaw is None else number(yaw, f"{where}.params[3]")
     hold_s = 0.0
     if command in (NAV_WAYPOINT, NAV_LOITER_TIME) and hold is not None:

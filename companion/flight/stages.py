@@ -21,7 +21,8 @@ import numpy as np
 
 from companion.flight.config import AppConfig
 from companion.flight.mission import (PX4_ALT_ACCEPTANCE_M, Mission, MissionReference,
-                                      path_duration_s, path_reference, ramp_reference)
+                                      path_duration_s, path_reference, ramp_reference,
+                                      stage_means)
 
 CONTROLLING_STAGES = ("warmup", "engage", "climb", "mission", "descend")
 """Stages in which the companion streams setpoints."""
@@ -200,7 +201,14 @@ class StageMachine:
     def horizon(self, t_s: float, ts_s: float, rows: int) -> np.ndarray:
         """(rows, 6) reference states at ``t_s + k ts_s``: the controller's preview."""
         if self.stage == "mission":
-            return self.mission_ref.horizon(self.mission_time(t_s), ts_s, rows)
+            mt = self.mission_time(t_s)
+            waiting = (self._next_gate < len(self._gates)
+                       and t_s - self.mission_t0 - self.mission_paused_s >= mt)
+            if not waiting:
+                return self.mission_ref.horizon(mt, ts_s, rows)
+            # the reference waits at the gate for the vehicle: so does its preview
+            return stage_means(lambda times: self.mission_ref.states(np.minimum(times, mt)),
+                               mt, ts_s, rows)
         return np.stack([self.reference(t_s + k * ts_s)[0] for k in range(rows)])
 
     def set_stage(self, stage: str, phase: str | None, t_s: float) -> None:
@@ -377,16 +385,15 @@ class StageMachine:
             if not self._arrived(obs, index):
                 if self._gate_wait_since is None:
                     self._gate_wait_since = t
-                    self._emit(Event(f"waiting for the vehicle at waypoints[{index}] "
-                                     f"({self.mission.waypoints[index].kind})"))
+                    self._emit(Event(f"waiting for the vehicle at {self.mission.label(index)}"))
                 elif t - self._gate_wait_since > self.flight_cfg.start_timeout_s:
-                    self.outcome = f"aborted: waypoints[{index}] not reached"
+                    self.outcome = f"aborted: {self.mission.label(index)} not reached"
                     self._emit(Event(f"{self.outcome} within "
                                      f"{self.flight_cfg.start_timeout_s:g} s"))
                     self._enter_hold(t)
                 return
             if self._gate_wait_since is not None:
-                self._emit(Event(f"waypoints[{index}] reached after waiting "
+                self._emit(Event(f"{self.mission.label(index)} reached after waiting "
                                  f"{t - self._gate_wait_since:.1f} s"))
                 self.mission_paused_s += raw - gate_t
                 raw = gate_t

@@ -240,6 +240,8 @@ class VehicleLink:
         self.flight_mode: FlightMode | None = None
         self.landed_state: LandedState | None = None
         self.health: Any = None
+        self.telemetry_errors: dict[str, int] = {}
+        """Telemetry values a handler could not take, per handler and error kind."""
         self.system_status: int | None = None
         """HEARTBEAT system_status (MAV_STATE) of the autopilot; None until one arrives."""
         self.global_position: tuple[float, float, float] | None = None
@@ -358,8 +360,18 @@ class VehicleLink:
                                                    name=f"telemetry-{name}"))
 
     async def _latest(self, stream: Any, handler: Callable[[Any], None]) -> None:
+        """Feed every value of ``stream`` to ``handler``. A value it cannot take (a malformed
+        raw message: missing field, bad JSON) is counted and reported once per kind, and the
+        feed goes on: a dead feed would stop the mode and armed state the safety rules need."""
         async for value in stream:
-            handler(value)
+            try:
+                handler(value)
+            except (KeyError, ValueError, TypeError, AttributeError) as e:
+                kind = f"{getattr(handler, '__name__', 'telemetry')}: {type(e).__name__}"
+                self.telemetry_errors[kind] = self.telemetry_errors.get(kind, 0) + 1
+                if self.telemetry_errors[kind] == 1:
+                    self._event(f"link: a telemetry message could not be read ({kind}: {e}); "
+                                "skipped, counted")
 
     def _rx(self) -> float:
         now = self.wall.now_s()

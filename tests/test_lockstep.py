@@ -136,7 +136,7 @@ class ManualWall:
 
 
 def test_lockstep_clock_waits_for_the_marker_then_stalls_when_the_vehicle_is_gone():
-    from companion.link.lockstep import LockstepClock, to_ms
+    from companion.link.lockstep import STEP_GRACE_WALL_S, LockstepClock, to_ms
 
     assert to_ms(0.15000000000000002) == 150 and to_ms(1 / 30) == 34 and to_ms(0.0499999999) == 50
 
@@ -157,10 +157,12 @@ def test_lockstep_clock_waits_for_the_marker_then_stalls_when_the_vehicle_is_gon
         clock.on_marker(50, 0)
         await asyncio.wait_for(waiting, 1.0)
         assert clock.now_s() == 0.05 and clock.silence_wall_s() == 0.0   # our turn now
-        watchdog = clock.watchdog_view()        # our own step's wall time counts for it
+        watchdog = clock.watchdog_view()        # our own step's wall time counts for it ...
         wall.t += 0.3
+        assert clock.now_s() == 0.05 and watchdog.now_s() == 0.05   # ... past the plant's wait
+        wall.t += STEP_GRACE_WALL_S
         assert clock.now_s() == 0.05 and watchdog.now_s() == pytest.approx(0.35)
-        wall.t -= 0.3
+        wall.t -= 0.3 + STEP_GRACE_WALL_S
         await clock.sleep_until(0.05)           # already there: no stamp
         assert len(sent) == 1
         waiting = asyncio.create_task(clock.sleep_until(0.1))

@@ -21,9 +21,11 @@ If no marker comes while the vehicle is silent for `stall_wall_s`, the clock run
 speed from the last tick (a vanished vehicle: timeouts measured on it still expire); if the
 vehicle's telemetry runs past the time we asked for (it stopped waiting for us), the clock
 follows that telemetry. Both are counted and reported. The watchdog runs on
-`LockstepClock.watchdog_view()`, which adds the wall time our own step has taken: a frozen
-control loop stops no clock the watchdog reads, so MAVSDK's re-sent setpoints are still cut off
-(the vehicle flies them once it stops waiting for us).
+`LockstepClock.watchdog_view()`, which adds the wall time our own step has taken beyond the
+vehicle's lockstep timeout: a slow step on a loaded machine (the vehicle waits for it) trips
+nothing, so the flight stays the same at any load, while a frozen control loop stops no clock
+the watchdog reads, so MAVSDK's re-sent setpoints are still cut off (the vehicle flies them once
+it stops waiting for us).
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ from companion.link.clock import Clock, WallClock
 STAMP_NAME = "LOCKSTEP"
 RELEASE = -1
 """Stamp value: we stop stepping (the vehicle's time stands still until the next stamp)."""
+STEP_GRACE_WALL_S = 2.0
+"""Wall seconds our own step may take before the watchdog counts them: the plant's default
+lockstep timeout (`sitl-plant --lockstep-timeout-s`), after which it stops waiting for us."""
 STALL_WALL_S = 0.5
 """Waiting for a marker with the vehicle silent this long (wall s) = the vehicle is gone."""
 FREE_RUN_MARGIN_MS = 10
@@ -144,11 +149,13 @@ class LockstepClock:
 
     def watchdog_now_s(self) -> float:
         """:meth:`now_s` plus the wall seconds our current step (since `sleep_until` last
-        returned) has taken; drops back while we wait for the vehicle."""
+        returned) has taken beyond STEP_GRACE_WALL_S; drops back while we wait for the vehicle.
+        A slow step on a loaded machine is not a stale output (the vehicle waits for it): only
+        a step longer than the vehicle waits is."""
         t = self.now_s()
         with self._lock:
             if self._ours_since_wall_s is not None and not self.waiting:
-                t += self._wall.now_s() - self._ours_since_wall_s
+                t += max(0.0, self._wall.now_s() - self._ours_since_wall_s - STEP_GRACE_WALL_S)
             return t
 
     def silence_wall_s(self) -> float:

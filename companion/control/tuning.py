@@ -210,10 +210,12 @@ class Tuning:
     def thrust_tilt_coupling_n_per_rad(self) -> float:
         """Slope ``a`` of the coupling ``dc + a (|roll| + |pitch|) <= T_usable - m g`` (N/rad).
 
-        The rotors' total thrust ``(m g + dc) / (cos roll cos pitch)`` must not exceed
-        ``T_usable``; the chord through zero tilt and one axis at ``tilt_abs_max_deg`` lies below
-        that concave limit everywhere in the tilt box, so these four half-spaces are a safe
-        linear inner approximation of what the vehicle can do."""
+        The rotors' total thrust, through the thrust vector (companion.control.setpoint)
+        ``sqrt((m g roll)^2 + (m g pitch)^2 + (m g + dc)^2)``, must not exceed ``T_usable``; the
+        chord through zero tilt and one axis at ``tilt_abs_max_deg`` lies below that concave
+        limit everywhere in the tilt box for any vehicle with ``T_usable`` above about 1.09 m g
+        (at 30 deg), so these four half-spaces are a safe linear inner approximation of what the
+        vehicle can do."""
         tilt = math.radians(self.tilt_abs_max_deg)
         return self.thrust_usable_n * (1.0 - math.cos(tilt)) / tilt
 

@@ -332,3 +332,11 @@ scenario = "breeze"
 mission = "short.toml"
 {extra}""".replace("'", '"'))
     return grid
+
+
+def test_first_seed_alone_shifts_the_grids_seeds():
+    from companion.evaluation import campaign
+    parse = campaign._run_parser().parse_args
+    assert campaign._grid_from_args(parse(["example", "--seed", "100"])).seeds == tuple(range(100, 106))
+    assert campaign._grid_from_args(parse(["example", "--seed", "7", "--seeds", "2"])).seeds == (7, 8)
+    assert campaign._grid_from_args(parse(["example"])).seeds == tuple(range(6))

@@ -136,7 +136,8 @@ def _run_parser() -> argparse.ArgumentParser:
     p.add_argument("--airframe", action="append", metavar="LIST",
                    help="airframes (default, or the grid's [airframes.NAME])")
     p.add_argument("--seeds", metavar="K", type=int, help="seeds N .. N+K-1")
-    p.add_argument("--seed", metavar="N", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--seed", metavar="N", type=int, default=0,
+                   help="first seed (default 0): seeds N .. N+K-1, K from --seeds or the grid")
     p.add_argument("--speed-factor", type=float, metavar="S",
                    help="plant speed factor (default: 0 = as fast as the CPU allows in "
                         "lockstep, 2 without; in lockstep S > 0 caps the speed at S x real time)")
@@ -170,8 +171,9 @@ def _run_parser() -> argparse.ArgumentParser:
 
 def _grid_from_args(args: argparse.Namespace) -> Grid:
     grid = load_grid(args.grid)
-    seeds = (parse_seeds({"first": args.seed, "count": args.seeds}, "--seeds")
-             if args.seeds is not None else None)
+    count = args.seeds if args.seeds is not None else (len(grid.seeds) if args.seed else None)
+    seeds = (parse_seeds({"first": args.seed, "count": count}, "--seeds")
+             if count is not None else None)
     return with_overrides(grid, controllers=split_list(args.controller), cases=split_list(args.case),
                           wind_levels=float_list(args.wind_level, "--wind-level"),
                           airframes=split_list(args.airframe), seeds=seeds,

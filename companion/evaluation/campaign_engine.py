@@ -22,6 +22,7 @@ import logging
 import multiprocessing
 import multiprocessing.connection
 import signal
+from pathlib import Path
 from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -70,7 +71,12 @@ def fly_task(task: FlightTask) -> FlightResult:
 
 
 def _failed(task: FlightTask, why: str) -> FlightResult:
-    return FlightResult(task.spec, f"error: {why}", 0.0, summary={"retried": [], "attempts": 1})
+    """A flight whose worker died: its row points at whatever logs it left."""
+    logs = {kind: Path(task.log_dir) / f"{task.spec.run_id}.{kind}.csv" for kind in ("flight", "truth")}
+    return FlightResult(task.spec, f"error: {why}", 0.0,
+                        flight_log=str(logs["flight"]) if logs["flight"].exists() else "",
+                        truth_log=str(logs["truth"]) if logs["truth"].exists() else "",
+                        summary={"retried": [], "attempts": 1})
 
 
 def _local_worker(conn: multiprocessing.connection.Connection) -> None:
@@ -170,6 +176,11 @@ class LocalEngine:
         for w in self._workers:
             if w["proc"].is_alive() and w["task"] is not None:
                 w["proc"].terminate()
+            else:
+                try:
+                    w["conn"].send(None)        # an idle worker waits for work: let it go now
+                except (OSError, BrokenPipeError):
+                    pass
         for w in list(self._workers):
             w["proc"].join(timeout=5.0)
             if w["proc"].is_alive():

@@ -369,8 +369,9 @@ def check_names(grid: Grid) -> None:
                          ("wind_levels", grid.wind_levels), ("airframes", grid.airframes),
                          ("seeds", grid.seeds)):
         if not values:
+            option = "seeds K" if what == "seeds" else what.rstrip("s").replace("_", "-")
             raise GridError(f"no {what}: give [grid].{what} in the grid file or "
-                            f"--{what.rstrip('s').replace('_', '-')} on the command line")
+                            f"--{option} on the command line")
     for c in grid.controllers:
         if c not in CONTROLLERS:
             raise GridError(f"unknown controller {c!r} (choose from {', '.join(CONTROLLERS)})")

@@ -359,3 +359,22 @@ def test_leaving_the_plans_fence_in_flight_aborts():
     assert not m.check(_obs(1.0, (5.0, 5.0, -5.0)))
     actions = m.check(_obs(2.0, (16.0, 5.0, -5.0)))
     assert m.stage == "hold" and any("plan's fence" in getattr(a, "text", "") for a in actions)
+
+
+def test_in_turbulence_the_start_is_reached_on_average():
+    # +-0.5 m around the start at 1.25 Hz: never 1 s within 0.3 m, but there on average
+    mission = Mission("hover", (Waypoint((0.0, 0.0, -2.0), 0.0, 5.0, 0.0),), "test")
+    m = _machine(mission)
+    m.set_stage("climb", "takeoff", 0.0)
+    for t in np.arange(0.0, 6.0, 0.05):
+        north = 0.5 * math.sin(2 * math.pi * 1.25 * t) if t > 2.0 else 0.0
+        m.advance(_obs(t, (north, 0.0, -min(t, 2.0))))      # climbs for 2 s, then wobbles
+        if m.stage != "climb":
+            break
+    assert m.stage == "mission" and 2.0 < t < 4.0
+    # a vehicle held 1.5 m off is not there on average (nor a still offset under 1 m)
+    m = _machine(mission)
+    m.set_stage("climb", "takeoff", 0.0)
+    for t in np.arange(0.0, 6.0, 0.05):
+        m.advance(_obs(t, (1.5, 0.0, -min(t, 2.0))))
+    assert m.stage == "climb"

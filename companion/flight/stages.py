@@ -140,6 +140,8 @@ class StageMachine:
         self.climb_from = self.origin.copy()
         self.descend_from = self.origin.copy()
         self.settled_since: float | None = None
+        self._climb_offsets: list[tuple[float, np.ndarray]] = []
+        """(t, position - start) over the last start_settle_s of the climb."""
         self.offboard_attempts = 1
         self.land_attempts = 0
         self.disarm_attempts = 0
@@ -352,12 +354,21 @@ class StageMachine:
         climb_s = path_duration_s(*self.climb_path())
         still = (stage_t > climb_s and float(np.linalg.norm(obs.vel_ned_mps)) < 0.15
                  and offset < STILL_START_MAX_M)
-        if offset < fc.start_tolerance_m or still:
+        # In turbulence no sample may stay within the tolerance for a whole second: the
+        # vehicle is there once its position averaged over the settle time is.
+        self._climb_offsets.append((t, np.asarray(obs.pos_ned_m) - start))
+        while self._climb_offsets[0][0] < t - fc.start_settle_s:
+            self._climb_offsets.pop(0)
+        window = t - self._climb_offsets[0][0] >= fc.start_settle_s - 1e-9
+        mean_offset = float(np.linalg.norm(np.mean([o for _, o in self._climb_offsets], axis=0)))
+        on_average = stage_t > climb_s and window and mean_offset < fc.start_tolerance_m
+        if offset < fc.start_tolerance_m or still or on_average:
             self.settled_since = self.settled_since if self.settled_since is not None else t
-            if t - self.settled_since >= fc.start_settle_s:
+            if t - self.settled_since >= fc.start_settle_s or on_average:
                 self.mission_t0 = t
                 note = "" if offset < fc.start_tolerance_m else \
-                    f" (settled {offset:.2f} m from it)"
+                    f" ({offset:.2f} m from it; {mean_offset:.2f} m on average over " \
+                    f"{fc.start_settle_s:g} s)"
                 self._emit(Event(f"mission start reached: {self.mission.name}{note}"))
                 self.set_stage("mission", "mission", t)
         else:

@@ -20,6 +20,7 @@ import argparse
 import json
 import math
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -197,12 +198,22 @@ def _refuse(text: str) -> int:
 
 def run_main(argv: Sequence[str]) -> int:
     """Fly a campaign (see the module docstring); exit 0 when every flight of the table landed
-    and was measured, 1 when some failed, 2 bad input, 130 interrupted."""
+    and was measured, 1 when some failed, 2 bad input, 130 interrupted (SIGINT, or SIGTERM as
+    a cluster's scheduler sends it: both taken even where the shell started us with SIGINT
+    ignored, as it does a background job)."""
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         return _run(argv)
     except KeyboardInterrupt:
         print("\ncompanion campaign: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _run(argv: Sequence[str]) -> int:

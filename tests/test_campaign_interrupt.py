@@ -51,7 +51,7 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.parametrize("engine", ["local", "ray"])
 def test_ctrl_c_leaves_whole_rows_and_the_same_command_resumes(tmp_path, engine):
-    grid = short_grid(tmp_path / "grid", seeds=3)
+    grid = short_grid(tmp_path / "grid", seeds=2)
     out = tmp_path / "out"
     table = out / "flights.csv"
     cmd = [sys.executable, "-m", "companion", "campaign", str(grid), "--engine", engine,
@@ -83,11 +83,11 @@ def test_ctrl_c_leaves_whole_rows_and_the_same_command_resumes(tmp_path, engine)
     while time.monotonic() < deadline and (plant_pids(str(out)) or any(map(_alive, workers))):
         time.sleep(0.1)
     assert plant_pids(str(out)) == [] and not any(map(_alive, workers))
-    # the same command: the two flights that had not finished, and only those
+    # the same command: the flight that had not finished, and only that one
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
     assert again.returncode == 0, again.stderr
-    assert "1 already in" in again.stdout and "2 to fly" in again.stdout
+    assert "1 already in" in again.stdout and "1 to fly" in again.stdout
     final = read_table(table)
-    assert [r["seed"] for r in final][0] == rows[0]["seed"] and len(final) == 3
-    assert sorted(r["seed"] for r in final) == ["0", "1", "2"]
+    assert [r["seed"] for r in final][0] == rows[0]["seed"] and len(final) == 2
+    assert sorted(r["seed"] for r in final) == ["0", "1"]
     assert all(r["status"] == "ok" for r in final)

@@ -16,9 +16,11 @@ from conftest import SPEED, fast_config, fly_on_plant, read_truth, takeoff_point
 # second of the hold, m). The paper's winds are small (0.1-0.5 N on 1 kg): the MPC ends within
 # about a centimetre. The breeze (3 m/s through drag, ~3 N) needs integral action: the
 # offset-free MPC removes the offset, the plain MPC keeps one of ~0.17 m east (asserted below).
+# The paper's two cases fly in lockstep at full speed (the same flight, faster); the breeze on
+# the plant's own clock, as `companion fly` flies.
 CASES = [
-    ("paper-gust", "mpc", SPEED, 0.05),
-    ("paper-gaussian", "mpc", SPEED, 0.05),
+    ("paper-gust", "mpc", 0.0, 0.05),
+    ("paper-gaussian", "mpc", 0.0, 0.05),
     ("breeze", "mpc-offset-free", SPEED, 0.03),
 ]
 
@@ -26,7 +28,8 @@ CASES = [
 @pytest.mark.parametrize("scenario, controller, speed, bound_m", CASES)
 def test_paper_mission_lands_on_target(tmp_path, scenario, controller, speed, bound_m):
     summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, scenario=scenario,
-                                                 controller=controller, speed=speed))
+                                                 controller=controller, speed=speed,
+                                                 lockstep=speed == 0.0))
     assert summary.outcome == "landed", summary.events
     assert summary.mission_completed and summary.landed
     assert summary.stats.steps > 100 and summary.stats.solve_ms_p50 > 0.0
@@ -42,7 +45,7 @@ def test_plain_mpc_keeps_an_offset_in_the_breeze(tmp_path):
     """Without the observer the breeze leaves the steady offset of the paper's MPC (east: the
     wind blows from the west), which is what the offset-free case above removes."""
     summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, scenario="breeze", controller="mpc",
-                                                 speed=SPEED))
+                                                 speed=0.0, lockstep=True))
     assert summary.outcome == "landed", summary.events
     error = _final_error(read_truth(plant.log_path), read_flight_log(summary.log_path))
     assert error[1] > 0.08, f"final error N/E/D {error.round(3)} m"

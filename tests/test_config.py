@@ -47,6 +47,8 @@ def test_cli_overrides():
     ("[geofence]\ndown_m = [1.0, -30.0]\n", "geofence.down_m: min must be < max"),
     ("[geofence]\nnorth_m = [1.0, 30.0]\n", "geofence: the box must contain the takeoff point"),
     ("[link]\nconnect_url = 'bogus:14540'\n", "link.connect_url: unknown scheme"),
+    ("[link]\nvelocity_bias_time_constant_s = -1.0\n", "link.velocity_bias_time_constant_s: must be within"),
+    ("[link]\nvelocity_bias_time_constant_s = nan\n", "link.velocity_bias_time_constant_s: must be finite"),
     ("[controller]\nname = 'bangbang'\n", "controller.name: expected one of"),
     ("[controller.mpc]\nhorizon_steps = 0\n", "controller.mpc.horizon_steps"),
     ("[controller.mpc]\nhorizon = 5\n", "controller.mpc.horizon: unknown field"),

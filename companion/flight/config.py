@@ -42,6 +42,9 @@ class LinkConfig:
     """How long to wait for an autopilot heartbeat, wall s."""
     position_rate_hz: float = 50.0
     """LOCAL_POSITION_NED rate requested from the vehicle, Hz (vehicle time)."""
+    velocity_bias_time_constant_s: float = 1.0
+    """Hold the vehicle's velocity to the rate of its own position below 1/T (T in s;
+    companion.control.velocity_bias); 0 = use the velocity as sent."""
 
 
 @dataclass(frozen=True)
@@ -269,6 +272,7 @@ def _check(c: AppConfig, source: str) -> None:
         raise fail("flight.offboard_warmup_s", f"must be > 1 s (PX4 wants more than 1 s of "
                    f"setpoints before OFFBOARD), got {c.flight.offboard_warmup_s:g}")
     for key, value in {"flight.start_settle_s": c.flight.start_settle_s,
+                       "link.velocity_bias_time_constant_s": c.link.velocity_bias_time_constant_s,
                        "safety.hold_before_land_s": c.safety.hold_before_land_s,
                        "flight.offboard_warmup_s": c.flight.offboard_warmup_s}.items():
         if not 0.0 <= value <= MAXIMA["s"]:

@@ -32,10 +32,12 @@ REQUIRED_COLUMNS: tuple[str, ...] = (
 
 FLIGHT_LOG_COLUMNS: tuple[str, ...] = REQUIRED_COLUMNS + (
     "roll_deg", "pitch_deg", "yaw_deg", "loop_period_ms", "sent",
+    "vel_bias_n_mps", "vel_bias_e_mps", "vel_bias_d_mps",
 )
 """The columns every reader relies on, then extra ones: measured attitude (deg), the time since
-the previous control step (ms, in clock time) and whether the setpoint was actually sent (0 when
-streaming was stopped by a safety action)."""
+the previous control step (ms, in clock time), whether the setpoint was actually sent (0 when
+streaming was stopped by a safety action) and the velocity bias removed before the controller
+(NED m/s; the vel_* columns are the velocity as the vehicle sent it)."""
 
 UNITS_COMMENT = (
     "t_s: the step's tick, companion clock time since the log opened, s (vehicle time with the vehicle clock);"
@@ -44,6 +46,7 @@ UNITS_COMMENT = (
     " u = (roll_rad, pitch_rad, dc_n = thrust - weight N);"
     " sp_* = attitude setpoint sent (deg, thrust_norm 0..1);"
     " dist_* = observer acceleration disturbance NED m/s^2;"
+    " vel_bias_* = velocity bias removed before the controller, NED m/s;"
     " solve_ms and state_age_ms in wall ms; missed_deadline 0/1\n"
 )
 
@@ -81,6 +84,7 @@ class FlightLogRow:
     attitude_deg: tuple[float, float, float]
     loop_period_ms: float
     sent: bool
+    vel_bias_ned_mps: tuple[float, float, float] = (math.nan, math.nan, math.nan)
 
     def fields(self) -> list[str]:
         times = [_format_time(self.t_s), _format_time(self.vehicle_time_s)]
@@ -90,7 +94,7 @@ class FlightLogRow:
             *self.u, self.sp_roll_deg, self.sp_pitch_deg, self.sp_yaw_deg, self.sp_thrust_norm,
             self.solve_ms, self.iterations, self.status, self.fallback,
             *self.dist_ned_mps2, self.state_age_ms, self.missed_deadline, self.waypoint_index,
-            *self.attitude_deg, self.loop_period_ms, self.sent,
+            *self.attitude_deg, self.loop_period_ms, self.sent, *self.vel_bias_ned_mps,
         ]
         return times + [_format(v) for v in values]
 

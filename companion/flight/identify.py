@@ -46,6 +46,7 @@ from companion.control.identification import (AXES, FopdtFit, IdentificationErro
 from companion.control.model import GRAVITY_MPS2
 from companion.control.setpoint import attitude_setpoint
 from companion.control.tuning import Tuning
+from companion.control.velocity_bias import VelocityBiasParams
 from companion.flight.config import AppConfig
 from companion.flight.actions import LinkActions
 from companion.flight.mission import Mission, MissionReference, Waypoint
@@ -300,7 +301,8 @@ class _Identify:
         self.hover_est = math.nan
         self.hold_thrust: list[float] = []
         self.u_prev = np.zeros(3)
-        self.state_feed = StateFeed(self.tuning.mass_kg)
+        self.state_feed = StateFeed(
+            self.tuning.mass_kg, VelocityBiasParams(self.cfg.link.velocity_bias_time_constant_s))
         self.trip: str | None = None
         self.unsafe = ""
         self.outcome = ""
@@ -474,7 +476,8 @@ class _Identify:
         assert m is not None
         solve = self.loop.run_in_executor(
             self.solver, self.controller.step,
-            self.state_feed.state(state, state.x, t, self.u_prev, np.zeros(3)),
+            self.state_feed.state(state, state.x, t, self.u_prev, np.zeros(3),
+                                  state.vehicle_time_s),
             m.horizon(t, self.tuning.ts_s, self.tuning.horizon_steps + 1), self.u_prev)
         limit = max(1.0, 4.0 * self.cfg.safety.setpoint_timeout_s * self.clock.wall_per_clock_s())
         try:

@@ -105,8 +105,10 @@ class LoopRecord:
 
 def log_row(t: float, state: Any, phase: str, mode: str, ref: np.ndarray, yaw: float, wp: int,
             u: np.ndarray, sp: Any, out: Any, solve_ms: float, age_ms: float, missed: bool,
-            period_ms: float, sent: bool, status: str, attitude: Any) -> FlightLogRow:
-    """The flight-log row of one control step (flight time ``t``, s; yaw in rad)."""
+            period_ms: float, sent: bool, status: str, attitude: Any,
+            vel_bias_mps: np.ndarray) -> FlightLogRow:
+    """The flight-log row of one control step (flight time ``t``, s; yaw in rad; the velocity
+    bias removed before the controller, NED m/s)."""
     dist = out.disturbance_mps2 if out is not None and out.disturbance_mps2 is not None \
         else np.full(3, math.nan)
     return FlightLogRow(
@@ -123,7 +125,7 @@ def log_row(t: float, state: Any, phase: str, mode: str, ref: np.ndarray, yaw: f
         dist_ned_mps2=tuple3(dist), state_age_ms=age_ms, missed_deadline=bool(missed),
         waypoint_index=wp,
         attitude_deg=(attitude.roll_deg, attitude.pitch_deg, attitude.yaw_deg) if attitude else NAN3,
-        loop_period_ms=period_ms, sent=sent)
+        loop_period_ms=period_ms, sent=sent, vel_bias_ned_mps=tuple3(vel_bias_mps))
 
 
 def _percentile(values: list[float], q: float) -> float:

@@ -41,6 +41,7 @@ import numpy as np
 from companion.control.factory import make_controller
 from companion.control.setpoint import attitude_setpoint
 from companion.control.tuning import Tuning
+from companion.control.velocity_bias import VelocityBiasParams
 from companion.flight.config import PX4_POSITION, AppConfig
 from companion.flight.flightlog import FlightLog, FlightLogRow
 from companion.flight.loop_record import (FlightStatus, LoopRecord, LoopStats, log_row,
@@ -226,7 +227,8 @@ class _Flight:
         """The mission as flown, once preflight has checked and placed it."""
         self.u_prev = np.zeros(3)
         self.disturbance = np.zeros(3)
-        self.state_feed = StateFeed(self.tuning.mass_kg)
+        self.state_feed = StateFeed(
+            self.tuning.mass_kg, VelocityBiasParams(self.cfg.link.velocity_bias_time_constant_s))
         self.record = LoopRecord()
         self.trip: str | None = None
         self.lockstep = isinstance(clock, LockstepClock)
@@ -385,7 +387,8 @@ class _Flight:
             else:
                 solve = self.loop.run_in_executor(
                     self.solver, _timed_step, self.controller,
-                    self.state_feed.state(state, state.x, t, self.u_prev, self.disturbance),
+                    self.state_feed.state(state, state.x, t, self.u_prev, self.disturbance,
+                                          state.vehicle_time_s),
                     machine.horizon(t, self.tuning.ts_s, self.tuning.horizon_steps + 1),
                     self.u_prev)
                 # The watchdog stops the stream long before this; the limit only keeps the loop
@@ -435,7 +438,8 @@ class _Flight:
     def write_row(self, t, state, ref, yaw, wp, u, sp, out, solve_ms, age_ms, missed, period_ms,
                   sent, status) -> None:
         row = log_row(t, state, self.phase, mode_name(self.link.flight_mode), ref, yaw, wp, u, sp,
-                      out, solve_ms, age_ms, missed, period_ms, sent, status, self.link.attitude)
+                      out, solve_ms, age_ms, missed, period_ms, sent, status, self.link.attitude,
+                      self.state_feed.velocity_bias.bias_mps)
         if self.log is not None:
             self.log.write(row)
         if self.ui is not None:
@@ -497,10 +501,16 @@ class _Flight:
                         f"{clock.stalls}, it ran past us {clock.free_runs}, "
                         f"{self.link.stamp_errors} stamps not sent")
 
+    @property
+    def landed(self) -> bool:
+        """On the ground by the landed state, or disarmed by PX4 after its LAND (PX4 SITL was
+        seen disarmed with its landed state not yet ON_GROUND when the flight ended)."""
+        return self.link.on_ground or (self.phase == "done" and self.link.armed is False)
+
     def final_outcome(self) -> str:
         if self.outcome:
             return self.outcome
-        if self.mission_completed and self.link.on_ground:
+        if self.mission_completed and self.landed:
             return "landed"
         return "ended"
 
@@ -572,7 +582,7 @@ async def fly(options: FlightOptions, *, ui: FlightUI | None = None,
         finally:
             await flight.shutdown()
         outcome = flight.final_outcome()
-        landed = bool(link.on_ground)
+        landed = flight.landed
         report = flight.lockstep_report()
         return FlightSummary(
             outcome=outcome, landed=landed, mission_completed=flight.mission_completed,

@@ -188,6 +188,27 @@ def test_disarm_is_asked_for_at_most_five_times():
     assert asked[:5] == [[Disarm]] * 5 and asked[5] == [Event] and m.stage == "done"
 
 
+def test_a_disarm_refused_during_px4_land_waits_for_px4_to_disarm():
+    """PX4 SITL denied five disarms while its LAND was still on (the estimate rested at the
+    takeoff height before PX4's land detector agreed): wait for PX4, up to landed_timeout_s."""
+    cfg = AppConfig()
+    m = machine(cfg)
+    m.advance(obs(1.6, mode="AUTO.LOITER", on_ground=True))
+    m.advance(obs(1.7, on_ground=True, offboard_request="failed: no"))
+    t0 = m.stage_t0
+    asked = [kinds(m.advance(obs(t0 + 1.5 + k, mode="AUTO.LAND"))) for k in range(8)]
+    assert asked[:5] == [[Disarm]] * 5 and asked[5:] == [[]] * 3 and m.stage == "disarm"
+    assert m.advance(obs(t0 + 9.0, mode="AUTO.LAND", armed=False)) == [] and m.stage == "done"
+    m = machine(cfg)
+    m.advance(obs(1.6, mode="AUTO.LOITER", on_ground=True))
+    m.advance(obs(1.7, on_ground=True, offboard_request="failed: no"))
+    t0 = m.stage_t0
+    for k in range(5):
+        m.advance(obs(t0 + 1.5 + k, mode="AUTO.LAND"))
+    assert kinds(m.advance(obs(t0 + cfg.flight.landed_timeout_s + 0.1, mode="AUTO.LAND"))) == [Event]
+    assert m.stage == "done"
+
+
 def test_land_is_asked_again_while_the_vehicle_stays_in_hold():
     m = machine(replace(AppConfig(), safety=SafetyConfig(abort_action="land")))
     to_climb(m)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.evaluation.px4_sitl import EARTH_RADIUS_M, measure, truth_ned_m
+from companion.evaluation.px4_sitl import EARTH_RADIUS_M, measure, median_table, truth_ned_m
 
 
 def test_rise_overshoot_hold_and_rms_of_a_synthetic_step():
@@ -36,3 +36,15 @@ def test_truth_positions_relative_to_where_the_vehicle_armed():
     assert ned[1, 0] == pytest.approx(math.radians(1e-5) * EARTH_RADIUS_M)
     assert ned[1, 1] == pytest.approx(math.radians(2e-5) * EARTH_RADIUS_M * math.cos(math.radians(47)))
     assert ned[1, 2] == pytest.approx(-2.0)
+
+
+def test_the_median_table_takes_each_figure_over_the_flights_that_have_it():
+    def flight(rise_n, rms):
+        return {"mission": "paper", "controller": "mpc",
+                "estimate": {"rise_s": (rise_n, 1.0, math.nan), "overshoot_m": (0.01, 0.02, 0.03),
+                             "hold_p2p_m": (0.04, 0.05, 0.06), "hold_rms_3d_m": rms}}
+    text = median_table([flight(0.8, 0.05), flight(math.nan, 0.07), flight(1.2, 0.30)])
+    row = text.splitlines()[2]
+    # north: the median of 0.8 and 1.2, from 2 of 3 flights; down: no flight had a rise
+    assert row == ("| paper | mpc | estimate | 3 | 1.00 (2) / 1.00 / – | 1.0 / 2.0 / 3.0 | "
+                   "4.0 / 5.0 / 6.0 | 7.0 |")

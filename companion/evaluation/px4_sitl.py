@@ -22,7 +22,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -122,7 +122,10 @@ def measure(t_s: np.ndarray, pos_m: np.ndarray, ref_t_s: np.ndarray, ref_m: np.n
 
 
 async def fly_measured(connect_url: str, mission_name: str, controller: str, out_dir: Path,
-                       truth_port: int, vehicle: Path | None = None) -> dict:
+                       truth_port: int, vehicle: Path | None = None, config: Any = None,
+                       name: str | None = None) -> dict:
+    """Fly one mission and measure it; the logs are ``<name>.csv`` (default
+    ``<mission>-<controller>``) and ``<name>-truth.csv`` in ``out_dir``."""
     from companion.control.identification import with_vehicle
     from companion.control.tuning import load_tuning
     from companion.flight.config import AppConfig
@@ -132,15 +135,20 @@ async def fly_measured(connect_url: str, mission_name: str, controller: str, out
     loop = asyncio.get_running_loop()
     transport, truth = await loop.create_datagram_endpoint(
         TruthRecorder, local_addr=("127.0.0.1", truth_port))
-    log_path = out_dir / f"{mission_name}-{controller}.csv"
+    name = name or f"{mission_name}-{controller}"
+    log_path = out_dir / f"{name}.csv"
     started_s = time.monotonic()
     try:
         summary = await fly(FlightOptions(
             connect_url=connect_url, mission=load_mission(mission_name), controller=controller,
             tuning=with_vehicle(load_tuning("default"), vehicle), log_path=log_path,
-            config=AppConfig()))
+            config=config if config is not None else AppConfig()))
     finally:
         transport.close()
+    result = {"mission": mission_name, "controller": controller, "outcome": summary.outcome,
+              "flight_log": log_path.name}
+    if not log_path.exists():          # refused or failed before the log opened
+        return result
     log = read_flight_log(log_path)
     t = log["vehicle_time_s"]
     est = np.column_stack([log["pos_n_m"], log["pos_e_m"], log["pos_d_m"]])
@@ -148,16 +156,14 @@ async def fly_measured(connect_url: str, mission_name: str, controller: str, out
     mission = log["phase"] == "mission"
     armed_at = t[0]
     origin = est[0]
-    result = {"mission": mission_name, "controller": controller, "outcome": summary.outcome,
-              "flight_log": log_path.name,
-              "estimate": measure(t, est - origin, t, ref - origin, mission).__dict__}
+    result["estimate"] = measure(t, est - origin, t, ref - origin, mission).__dict__
     rows = np.array(truth.rows)
     if len(rows) > 10:
         rows[:, 0] -= started_s
         _, pos0 = truth_ned_m(rows, rows[0, 0])
         shift = align_to(rows[:, 0], pos0, t, est - origin, guess_s=t[0] - log["t_s"][0])
         rows[:, 0] += shift
-        np.savetxt(out_dir / f"{mission_name}-{controller}-truth.csv", rows, delimiter=",",
+        np.savetxt(out_dir / f"{name}-truth.csv", rows, delimiter=",",
                    header="vehicle_time_s,lat_deg,lon_deg,alt_m", comments="", fmt="%.7f")
         tt, pos = truth_ned_m(rows, armed_at)
         result["truth"] = measure(tt, pos, t, ref - origin, mission).__dict__
@@ -182,6 +188,33 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def median_table(results: list[dict]) -> str:
+    """Per mission, controller and source: the median of each figure over the flights, with the
+    number of flights that had it (a rise needs a 10 % and a 90 % crossing)."""
+    lines = ["| mission | controller | source | flights | rise n/e/d (s) | overshoot n/e/d (cm) | "
+             "hold p2p n/e/d (cm) | hold RMS (cm) |", "|---|---|---|---|---|---|---|---|"]
+    keys = dict.fromkeys((r["mission"], r["controller"]) for r in results)
+    for mission, controller in keys:
+        group = [r for r in results if (r["mission"], r["controller"]) == (mission, controller)]
+        for source in ("estimate", "truth"):
+            figs = [r[source] for r in group if source in r]
+            if not figs:
+                continue
+
+            def med(field, scale=1.0, digits=2):
+                values = np.array([f[field] for f in figs], dtype=float).reshape(len(figs), -1)
+                out = []
+                for column in values.T:
+                    ok = column[np.isfinite(column)]
+                    out.append("–" if ok.size == 0 else
+                               f"{np.median(ok) * scale:.{digits}f}" + ("" if ok.size == len(figs) else f" ({ok.size})"))
+                return " / ".join(out)
+            lines.append(f"| {mission} | {controller} | {source} | {len(figs)} | {med('rise_s')} | "
+                         f"{med('overshoot_m', 100, 1)} | {med('hold_p2p_m', 100, 1)} | "
+                         f"{med('hold_rms_3d_m', 100, 1)} |")
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="companion px4", description=__doc__.split("\n\n")[0])
     p.add_argument("--connect", default="udpin://127.0.0.1:14540")
@@ -191,18 +224,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--truth-port", type=int, default=TRUTH_PORT)
     p.add_argument("--vehicle", type=Path, help="vehicle TOML from `companion identify`")
     p.add_argument("--out", default="px4-output", help="folder for logs and figures")
+    p.add_argument("--config", type=Path, help="app config TOML (as for `companion fly`)")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="fly every mission and controller this many times (interleaved) and add "
+                        "a table of medians")
     args = p.parse_args(argv)
+    if args.repeat < 1:
+        p.error(f"--repeat: must be >= 1, got {args.repeat}")
+    from companion.flight.config import ConfigError, load_config
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        p.error(str(exc))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
-    for mission_name in args.mission.split(","):
-        for controller in args.controller.split(","):
-            print(f"flying {mission_name} with {controller} ...", flush=True)
-            results.append(asyncio.run(fly_measured(args.connect, mission_name, controller, out,
-                                                    args.truth_port, args.vehicle)))
-            print(f"  {results[-1]['outcome']}", flush=True)
+    for k in range(args.repeat):
+        for mission_name in args.mission.split(","):
+            for controller in args.controller.split(","):
+                name = f"{mission_name}-{controller}" + (f"-{k + 1}" if args.repeat > 1 else "")
+                print(f"flying {mission_name} with {controller} ({name}) ...", flush=True)
+                results.append(asyncio.run(fly_measured(args.connect, mission_name, controller, out,
+                                                        args.truth_port, args.vehicle, config, name)))
+                print(f"  {results[-1]['outcome']}", flush=True)
     (out / "px4-figures.json").write_text(json.dumps(results, indent=1))
     text = table(results)
+    if args.repeat > 1:
+        text += "\n\nMedians over the flights (in brackets: how many had the figure, if not all):\n\n" \
+            + median_table(results)
     (out / "px4-figures.md").write_text(text + "\n")
     print(text)
     return 0 if all(r["outcome"] == "landed" for r in results) else 1

@@ -496,7 +496,10 @@ class StageMachine:
         if obs.armed is False:
             self.set_stage("done", "done", obs.t_s)
         elif stage_t > 1.0 + self.disarm_attempts and not obs.command_busy:
-            if self.disarm_attempts >= 5:
+            if self.disarm_attempts >= 5 and obs.mode == "AUTO.LAND" \
+                    and stage_t <= self.flight_cfg.landed_timeout_s:
+                pass  # PX4 refuses while its land detector disagrees; LAND disarms by itself
+            elif self.disarm_attempts >= 5:
                 self._emit(Event("disarm not confirmed"))
                 self.set_stage("done", None, obs.t_s)
             else:

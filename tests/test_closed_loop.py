@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scipy.linalg import solve_discrete_are
 
 from companion.evaluation.bench import paper_wind_force_n
 from companion.control.factory import make_controller
@@ -78,7 +79,8 @@ def test_paper_properties_hold_in_every_wind(profile, case):
 
 
 def test_offset_free_removes_the_constant_wind_offset_and_plain_mpc_keeps_the_analytic_one():
-    t = Tuning(attitude_time_constant_s=0.0, latency_s=0.06, discretisation="euler")
+    t = Tuning(attitude_time_constant_s=0.0, latency_s=0.06, discretisation="euler",
+               input_change_cost_s=((0.0,) * 3,) * 3)   # the closed form below is without S
     _, xs_free, outs_free, _ = fly(t, "mpc-offset-free", "constant", seconds=10.0)
     assert np.abs(xs_free[-1, :3] - GOAL[:3]).max() < 0.01
     wind_mps2 = np.full(3, 0.1) / t.mass_kg
@@ -86,11 +88,19 @@ def test_offset_free_removes_the_constant_wind_offset_and_plain_mpc_keeps_the_an
 
     controller, xs, outs, _ = fly(t, "mpc", "constant", seconds=10.0)
     offset = xs[-1, :3] - GOAL[:3]
-    # Near the goal the MPC with P = P_inf is the LQR u = -K (x - r); at equilibrium the input
-    # cancels the wind (Bc u = -d) and the position error is -K_pos^-1 u.
+    # Near the goal the MPC is unconstrained. Its stages after the first are the ts-model with
+    # the DARE's P as cost-to-go (a fixed point of the Riccati recursion), so its first move is
+    # one Riccati step over the first stage (one control period, input cost weighted by
+    # dt_c / ts): u = -K0 (x - r), K0 = (w R + B1' P B1)^-1 B1' P A1. At equilibrium the input
+    # cancels the wind (Bc u = -d) and the position error is -K0_pos^-1 u.
+    first = linear_model(t.mass_kg, t.control_dt_s, t.discretisation)
+    model = linear_model(t.mass_kg, t.ts_s, t.discretisation)
+    p = solve_discrete_are(model.a, model.b, t.q, t.r)
+    w = t.control_dt_s / t.ts_s
+    k0 = np.linalg.solve(w * t.r + first.b.T @ p @ first.b, first.b.T @ p @ first.a)
     bc = continuous_matrices(t.mass_kg)[1][3:]
     u_eq = np.linalg.solve(bc, -wind_mps2)
-    analytic = -np.linalg.solve(controller.lqr.k[:, :3], u_eq)
+    analytic = -np.linalg.solve(k0[:, :3], u_eq)
     assert np.all(np.abs(offset) > 1e-3)
     np.testing.assert_allclose(offset, analytic, rtol=0.05, atol=1e-3)  # OSQP eps 1e-3 on dc
     assert np.abs(analytic).max() < 0.02  # sizes: a few mm to about 1 cm for 0.1 N on 1 kg

@@ -103,3 +103,30 @@ def test_cache_dir_follows_xdg(monkeypatch, tmp_path):
 def test_empty_constraint_set_raises():
     with pytest.raises(invariant.InvariantSetError):
         maximal_invariant_set(np.eye(1) * 0.5, np.array([[1.0], [-1.0]]), np.array([-1.0, 2.0]))
+
+
+def test_the_terminal_cost_is_the_lqr_laws_cost_to_go_with_the_input_change_cost():
+    """P_S against a simulation of the law: sum the stage cost, input changes included, along
+    u = -K x from random states. S = 0 gives the DARE's P."""
+    from companion.control.invariant import lqr_cost_to_go
+    from companion.control.model import attitude_model
+    t = Tuning()
+    model = attitude_model(t.mass_kg, t.ts_s, t.attitude_time_constant_s)
+    q = np.zeros((8, 8))
+    q[:6, :6] = t.q
+    design = lqr(model.a, model.b, q, t.r)
+    np.testing.assert_allclose(lqr_cost_to_go(design, q, t.r, np.zeros((3, 3))), design.p,
+                               rtol=1e-9, atol=1e-9)
+    s = np.diag([2.0, 3.0, 0.05])
+    p_s = lqr_cost_to_go(design, q, t.r, s)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x0 = rng.normal(size=8)
+        x, u, cost = x0, -design.k @ x0, 0.0
+        for _ in range(3000):
+            x_next = design.a_cl @ x
+            u_next = -design.k @ x_next
+            cost += x @ q @ x + u @ t.r @ u + (u_next - u) @ s @ (u_next - u)
+            x, u = x_next, u_next
+        assert x0 @ p_s @ x0 == pytest.approx(cost, rel=1e-9)
+        assert x0 @ p_s @ x0 > x0 @ design.p @ x0      # the changes cost something

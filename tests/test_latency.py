@@ -21,9 +21,9 @@ from companion.control.tuning import Tuning
 GOAL = np.array([1.0, 1.0, -1.0, 0.0, 0.0, 0.0])
 
 SIX_STATE = dataclasses.replace(Tuning(), attitude_time_constant_s=0.0, latency_s=0.06,
-                                discretisation="euler")
+                                discretisation="euler", input_change_cost_s=((0.0,) * 3,) * 3)
 """The 6-state formulation whose latency compensation these tests check (a delayed linear
-plant: no attitude lag to model)."""
+plant: no attitude lag to model; no input-change cost, so the first move is the LQR law)."""
 
 
 @pytest.fixture(autouse=True, scope="module")

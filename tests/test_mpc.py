@@ -26,9 +26,10 @@ def _cache(tmp_path_factory):
 
 
 SIX_STATE = dataclasses.replace(Tuning(), attitude_time_constant_s=0.0, latency_s=0.06,
-                                discretisation="euler")
+                                discretisation="euler", input_change_cost_s=((0.0,) * 3,) * 3)
 """The paper's 6-state formulation with the default costs (the default profile before it had
-the attitude in its model): the tests that fly the ideal linear plant use it."""
+the attitude in its model and the input-change cost): the tests that fly the ideal linear plant
+use it."""
 
 
 def unconstrained(**changes) -> Tuning:
@@ -169,12 +170,14 @@ def test_every_output_is_finite_and_inside_the_input_bounds(controllers, name, p
 
 
 @pytest.mark.parametrize("name", ["mpc", "mpc-offset-free"])
-@pytest.mark.parametrize("eps_rel, margin", [(1e-4, 0.01), (Tuning().osqp_eps_rel, 0.02)])
+@pytest.mark.parametrize("eps_rel, margin", [(1e-4, 0.01), (Tuning().osqp_eps_rel, 0.04)])
 def test_velocity_bound_is_met_when_feasible_with_the_scaled_slacks(name, eps_rel, margin):
     """The exact penalty, seen by OSQP through scaled slack variables, still enforces the soft
     |v| <= 2 m/s bound on a long flight that saturates it, to OSQP's tolerance: within 1 cm/s
-    at eps_rel = 1e-4 (Euler model, ZOH plant), 2 cm/s at the default 1e-3 (primal residuals
-    up to ~1e-3 of the largest row, the 6 N of dc)."""
+    at eps_rel = 1e-4 (Euler model, ZOH plant), 4 cm/s at the default 1e-3 (primal residuals
+    up to ~1e-3 of the largest row, the 6 N of dc, in each dynamics row up to the bound: 2.0 cm/s
+    measured with a uniform 0.1 s grid, 3.2 with the first stage one 0.05 s control period and
+    3.9 with a uniform 0.05 s grid — the finer the grid, the more rows the residuals add over)."""
     t = dataclasses.replace(SIX_STATE, latency_s=0.0, time_budget_s=1.0, osqp_eps_rel=eps_rel)
     mpc = make_controller(name, t)
     plant = linear_model(t.mass_kg, t.control_dt_s, "zoh")

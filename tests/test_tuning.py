@@ -44,6 +44,8 @@ def test_user_file_over_a_profile(tmp_path):
     ({"mpc": {"state_cost_q": [1, 1, 1, -1, 1, 1]}}, "mpc.state_cost_q"),
     ({"mpc": {"state_cost_q": [[1, 2, 0, 0, 0, 0]] + [[0] * 6] * 5}}, "mpc.state_cost_q"),
     ({"mpc": {"input_cost_r": [1, 1, 0]}}, "mpc.input_cost_r"),
+    ({"mpc": {"input_change_cost_s": [1, -1, 0]}}, "mpc.input_change_cost_s"),
+    ({"mpc": {"input_change_cost_s": [1, 1]}}, "mpc.input_change_cost_s"),
     ({"mpc": {"horizon_steps": 0}}, "mpc.horizon_steps"),
     ({"mpc": {"horizon_steps": 2.5}}, "mpc.horizon_steps"),
     ({"mpc": {"terminal_set": "maybe"}}, "mpc.terminal_set"),

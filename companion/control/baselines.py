@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from companion.control.interface import ControlOutput, check_step_inputs, clip_input
+from companion.control.interface import ControlOutput, check_step_inputs, clip_input, rows_at
 from companion.control.invariant import lqr
 from companion.control.model import GRAVITY_MPS2, latency_predictor, linear_model, predict_over_latency
 from companion.control.tuning import Tuning, TuningError, field_path
@@ -49,11 +49,12 @@ class LqrController:
         ``x_pred`` = ``x`` carried over ``tuning.latency_s``."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
         x = predict_over_latency(self._latency, x, u_prev)
-        if not self.preview:
-            u = saturated_lqr(self.k, x, reference[0], np.zeros(3), u_prev, self.tuning)
-            return ControlOutput(u=u, status="lqr", fallback=False)
         t = self.tuning
-        ahead = resample_reference(reference, t.ts_s, t.control_dt_s)
+        if not self.preview:   # the reference where the predicted state is: latency_s ahead
+            row = rows_at(reference, t.ts_s, np.array([t.latency_s]))[0]
+            u = saturated_lqr(self.k, x, row, np.zeros(3), u_prev, t)
+            return ControlOutput(u=u, status="lqr", fallback=False)
+        ahead = resample_reference(reference, t.ts_s, t.control_dt_s, start_s=t.latency_s)
         u = clip_input(-self.k @ x + self._ff(ahead[1:]), u_prev, t)
         return ControlOutput(u=u, status="lqr-preview", fallback=False)
 
@@ -82,21 +83,13 @@ class PreviewFeedForward:
         return self._gain @ g
 
 
-def resample_reference(reference: np.ndarray, ts_s: float, dt_s: float) -> np.ndarray:
-    """Reference rows at ``t + j dt_s`` (j = 0 .. as far as the rows reach) from rows at
-    ``t + k ts_s``, linearly interpolated; at least two rows (the last one repeated)."""
-    span_s = (reference.shape[0] - 1) * ts_s
+def resample_reference(reference: np.ndarray, ts_s: float, dt_s: float,
+                       start_s: float = 0.0) -> np.ndarray:
+    """Reference rows at ``t + start_s + j dt_s`` (j = 0 .. as far as the rows reach) from rows
+    at ``t + k ts_s``, linearly interpolated; at least two rows (the last one repeated)."""
+    span_s = (reference.shape[0] - 1) * ts_s - start_s
     count = max(2, int(round(span_s / dt_s)) + 1)
-    return _rows_at(reference, ts_s, np.arange(count) * dt_s)
-
-
-def _rows_at(reference: np.ndarray, ts_s: float, at_s: np.ndarray) -> np.ndarray:
-    """Rows ``ts_s`` apart, linearly interpolated at the times ``at_s`` after row 0 (the last
-    row beyond them), one row per time."""
-    times = np.arange(reference.shape[0]) * ts_s
-    at = np.minimum(at_s, times[-1])
-    return np.column_stack([np.interp(at, times, reference[:, i])
-                            for i in range(reference.shape[1])])
+    return rows_at(reference, ts_s, start_s + np.arange(count) * dt_s)
 
 
 class PidController:
@@ -161,7 +154,7 @@ class PidController:
 def reference_ahead(reference: np.ndarray, ts_s: float, ahead_s: float) -> np.ndarray:
     """The reference row ``ahead_s`` after row 0 (rows ``ts_s`` apart, interpolated; the last
     row beyond the preview), as a (1, 6) reference."""
-    return _rows_at(reference, ts_s, np.array([ahead_s]))
+    return rows_at(reference, ts_s, np.array([ahead_s]))
 
 
 def _constrain_xy(v_pos: np.ndarray, v_ff: np.ndarray, v_max: float) -> np.ndarray:

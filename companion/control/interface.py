@@ -64,12 +64,20 @@ def check_step_inputs(x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) 
     return x, reference, u_prev
 
 
-def reference_rows(reference: np.ndarray, count: int) -> np.ndarray:
-    """The first ``count`` rows of ``reference`` (H, 6), padded with its last row."""
-    if reference.shape[0] >= count:
-        return reference[:count]
-    pad = np.repeat(reference[-1:], count - reference.shape[0], axis=0)
-    return np.vstack([reference, pad])
+def rows_at(reference: np.ndarray, ts_s: float, at_s: np.ndarray) -> np.ndarray:
+    """Rows ``ts_s`` apart, linearly interpolated at the times ``at_s`` (s) after row 0 (the
+    last row beyond them), one row per time."""
+    times = np.arange(reference.shape[0]) * ts_s
+    at = np.minimum(np.asarray(at_s, dtype=float), times[-1])
+    return np.column_stack([np.interp(at, times, reference[:, i])
+                            for i in range(reference.shape[1])])
+
+
+def reference_row_count(tuning: Tuning) -> int:
+    """Rows (``ts_s`` apart from now) a controller needs to see its whole prediction grid,
+    which starts ``latency_s`` ahead and has a first stage of ``control_dt_s``."""
+    reach_s = tuning.latency_s + tuning.control_dt_s + (tuning.horizon_steps - 1) * tuning.ts_s
+    return int(math.ceil(reach_s / tuning.ts_s - 1e-9)) + 1
 
 
 def clip_input(u: np.ndarray, u_prev: np.ndarray, tuning: Tuning) -> np.ndarray:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
+from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 from scipy.optimize import linprog
 
 CACHE_ENV_VAR = "COMPANION_CACHE_DIR"
@@ -51,6 +51,18 @@ def lqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> LqrDesign
     if not np.all(np.isfinite(p)) or np.max(np.abs(np.linalg.eigvals(a_cl))) >= 1.0:
         raise ValueError("the DARE has no stabilising solution (closed loop not stable)")
     return LqrDesign(k=k, p=p, a_cl=a_cl)
+
+
+def lqr_cost_to_go(design: LqrDesign, q: np.ndarray, r: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """P_S: the cost of the law ``u = -K x`` from ``x`` on, ``sum_k x_k' Q x_k + u_k' R u_k +
+    (u_{k+1} - u_k)' S (u_{k+1} - u_k)`` = ``x' P_S x``. Along the law ``u_{k+1} - u_k =
+    -K (A_cl - I) x_k``, so ``P_S = A_cl' P_S A_cl + Q + K'RK + D'SD`` with ``D = K (A_cl - I)``;
+    for S = 0 it is the DARE's P."""
+    k, a_cl = design.k, design.a_cl
+    d = k @ (a_cl - np.eye(a_cl.shape[0]))
+    stage = q + k.T @ r @ k + d.T @ s @ d
+    p_s = solve_discrete_lyapunov(a_cl.T, stage)
+    return 0.5 * (p_s + p_s.T)
 
 
 @dataclass(frozen=True)

@@ -3,15 +3,24 @@
 Decision vector ``z = [x_0 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N, s_T]`` (the slacks in scaled units,
 see ``SLACK_COST``):
 
-    min  sum_{k<N} (x_k - xs_k)' Q (x_k - xs_k) + (u_k - us_k)' R (u_k - us_k)
-         + (x_N - xs_N)' P_inf (x_N - xs_N) + rho_x sum_k s_k + rho_T s_T        (halved for OSQP)
-    s.t. x_0 = x(t);  x_{k+1} = A x_k + B u_k + Bd d                  (d = 0 without observer)
+    min  sum_{k<N} (x_k - xs_k)' Q (x_k - xs_k) + w_k (u_k - us_k)' R (u_k - us_k)
+         + (u_k - u_{k-1})' S (u_k - u_{k-1})                          (u_{-1} = u_prev)
+         + (x_N - xs_N)' P_S (x_N - xs_N) + (u_N - u_{N-1})' S (u_N - u_{N-1})
+         + rho_x sum_k s_k + rho_T s_T                                   (halved for OSQP)
+    s.t. x_0 = x(t + L);  x_1 = A1 x_0 + B1 u_0 + Bd1 d;  x_{k+1} = A x_k + B u_k + Bd d
          u_min <= u_k <= u_max,  G u_0 <= g (thrust/tilt coupling)      (hard)
-         |u_0 - u_prev| <= rate * control_dt_s;  |u_{k+1} - u_k| <= rate * ts_s   (hard)
+         |u_0 - u_prev| <= rate * dt_c;  |u_1 - u_0| <= rate * dt_c;
+         |u_{k+1} - u_k| <= rate * ts_s                                 (hard)
          |x_k| <= x_max + s_k,  s_k >= 0,  k = 1..N                     (soft, exact penalty)
          H (x_N - xs_N) <= h + s_T;  |u_s - K (x_N - xs_N) - u_{N-1}| <= rate * ts_s + s_T
          s_T = 0 (hard terminal set) or s_T >= 0 (soft)
 
+The first stage lasts one control period dt_c = ``control_dt_s`` (A1, B1: the model over dt_c),
+the rest ``ts_s``: u_0 is applied for exactly as long as the model holds it, and the grid
+``t + L + (0, dt_c, dt_c + ts, ...)`` starts where the latency-predicted state x_0 is (L =
+``latency_s``); the reference rows are taken on that grid. w_0 = dt_c / ts_s, w_k = 1 after.
+``u_N = us_N - K (x_N - xs_N)`` is the LQR law the terminal set is invariant under; P_S is that
+law's exact cost-to-go with S in the stage cost (P_inf, the DARE's, when S = 0).
 ``xs_k, us_k`` are the reference rows (and u_s = 0) for the plain MPC, or the steady-state
 targets that cancel the estimated disturbance for the offset-free MPC. Only ``q``, ``l`` and
 ``u`` change between steps; OSQP warm-starts from the previous solution.
@@ -25,9 +34,9 @@ import scipy.sparse as sp
 
 from companion.control.baselines import saturated_lqr
 from companion.control.interface import (ControlOutput, check_step_inputs, first_move_bounds, limit_thrust_for_tilt,
-                                   reference_rows)
+                                   rows_at)
 from companion.control.invariant import (Polytope, cached_maximal_invariant_set, closed_loop_constraints, lqr,
-                                 InvariantSetError)
+                                 lqr_cost_to_go, InvariantSetError)
 from companion.control.model import (INPUT_SIZE as NU, STATE_SIZE as NX6, attitude_lag,
                                      attitude_model, latency_predictor, linear_model,
                                      predict_over_latency)
@@ -79,8 +88,12 @@ class MpcController:
         self.position_model = linear_model(tuning.mass_kg, tuning.ts_s, tuning.discretisation)
         tau = tuning.attitude_time_constant_s
         self.with_attitude = tau > 0.0
-        self.model = attitude_model(tuning.mass_kg, tuning.ts_s, tau) if self.with_attitude \
-            else self.position_model
+        self.model = self._model_over(tuning.ts_s)
+        dt_c = tuning.control_dt_s
+        self.first_model = self.model if dt_c == tuning.ts_s else self._model_over(dt_c)
+        """The model over the first stage, one control period."""
+        self.stage_times_s = np.r_[0.0, dt_c + tuning.ts_s * np.arange(self.horizon)]
+        """Times of x_0 .. x_N after x_0 (s); x_0 is the state ``latency_s`` ahead of now."""
         self.nx = self.model.a.shape[0]
         extra = self.nx - NX6     # roll and pitch: bounded by the tilt limit, not weighted
         self._q_full = np.block([[tuning.q, np.zeros((NX6, extra))],
@@ -89,6 +102,8 @@ class MpcController:
         self._latency = latency_predictor(tuning.mass_kg, tuning.latency_s)
         try:
             self.lqr = lqr(self.model.a, self.model.b, self._q_full, tuning.r)
+            self.terminal_cost = lqr_cost_to_go(self.lqr, self._q_full, tuning.r, tuning.s)
+            """P_S: the terminal law's cost-to-go with the input-change cost S (P_inf if S = 0)."""
             control_model = linear_model(tuning.mass_kg, tuning.control_dt_s, tuning.discretisation)
             self._fallback_k = lqr(control_model.a, control_model.b, tuning.q, tuning.r).k
         except ValueError as exc:
@@ -109,6 +124,13 @@ class MpcController:
             self._check_terminal_reachable()
         self.reset()
 
+    def _model_over(self, dt_s: float):
+        """The prediction model (with the attitude lag, if modelled) over ``dt_s``."""
+        t = self.tuning
+        if self.with_attitude:
+            return attitude_model(t.mass_kg, dt_s, t.attitude_time_constant_s)
+        return linear_model(t.mass_kg, dt_s, t.discretisation)
+
     # -- problem layout ------------------------------------------------------------------------
     def _build(self) -> None:
         t, n, NX = self.tuning, self.horizon, self.nx
@@ -117,12 +139,15 @@ class MpcController:
         self._is = self._iu + NU * n
         self._it = self._is + n
         nz = self._it + 1
-        # cost
-        q, r, p = self._q_full, t.r, self.lqr.p
-        blocks = [q] * n + [p] + [r] * n
+        # cost; u_0 lasts one control period, its input cost is weighted by its share of ts_s
+        q, r, p = self._q_full, t.r, self.terminal_cost
+        self._input_weights = np.r_[t.control_dt_s / t.ts_s, np.ones(n - 1)]
+        blocks = [q] * n + [p] + [w * r for w in self._input_weights]
         # slack variables in units where their exact penalty is SLACK_COST: slack = unit * variable
         unit = np.r_[np.full(n, SLACK_COST / t.state_slack_penalty), SLACK_COST / t.terminal_slack_penalty]
         self._p_mat = sp.block_diag(blocks + [sp.diags(unit ** 2 * _SLACK_QUADRATIC)], format="csc")
+        if np.any(t.s):
+            self._p_mat = (self._p_mat + self._input_change_cost(nz)).tocsc()
         # block_diag keeps the zeros of the dense Q, R blocks (736 of 957 entries at N = 20),
         # and OSQP would carry them through every KKT solve: 9 % of an iteration at N = 50
         self._p_mat.eliminate_zeros()
@@ -142,9 +167,10 @@ class MpcController:
         dyn[0:NX, 0:NX] = np.eye(NX)
         for k in range(n):
             r0 = NX * (k + 1)
+            a_k, b_k = (self.first_model.a, self.first_model.b) if k == 0 else (a, b)
             dyn[r0:r0 + NX, NX * (k + 1):NX * (k + 2)] = np.eye(NX)
-            dyn[r0:r0 + NX, NX * k:NX * (k + 1)] = -a
-            dyn[r0:r0 + NX, self._iu + NU * k:self._iu + NU * (k + 1)] = -b
+            dyn[r0:r0 + NX, NX * k:NX * (k + 1)] = -a_k
+            dyn[r0:r0 + NX, self._iu + NU * k:self._iu + NU * (k + 1)] = -b_k
         self._row_dyn = 0
         add(dyn.tocsr(), 0.0, 0.0)
         # input bounds (row block of u_0 also carries the first-move rate bound)
@@ -156,11 +182,12 @@ class MpcController:
         g_mat, g_vec = g_mat / norms[:, None], g_vec / norms  # unit rows: better scaled for OSQP
         k_c = min(n, COUPLED_STAGES)
         add(sp.kron(sp.eye(k_c), sp.csr_matrix(g_mat)) @ sel(self._iu, NU * k_c), -_INF, np.tile(g_vec, k_c))
-        # input rate between predicted moves
-        du = t.u_rate_max_per_s * t.ts_s
+        # input rate between predicted moves (u_1 follows u_0 one control period later)
         if n > 1:
+            du = np.tile(t.u_rate_max_per_s * t.ts_s, n - 1)
+            du[:NU] = t.u_rate_max_per_s * t.control_dt_s
             diff = sel(self._iu + NU, NU * (n - 1)) - sel(self._iu, NU * (n - 1))
-            add(diff, np.tile(-du, n - 1), np.tile(du, n - 1))
+            add(diff, -du, du)
         # soft state bounds, one slack per stage: x_k + s_k >= -x_max, x_k - s_k <= x_max
         xs = sel(NX, NX * n)
         slack_cols = sp.csr_matrix((np.full(NX * n, unit[0]), (np.arange(NX * n), self._is + np.repeat(np.arange(n), NX))),
@@ -201,10 +228,31 @@ class MpcController:
             rho=t.osqp_rho, **_OSQP_FIXED_SETTINGS)
         self._cache_step_constants()
 
+    def _input_change_cost(self, nz: int) -> sp.csr_matrix:
+        """The quadratic part of ``sum_k (u_k - u_{k-1})' S (u_k - u_{k-1})`` (k = 0 .. N-1,
+        u_{-1} known) and of the terminal law's first change ``(-K x_N - u_{N-1})' S (...)``."""
+        n, NX, s, k = self.horizon, self.nx, self.tuning.s, self.lqr.k
+        m = sp.lil_matrix((nz, nz))
+
+        def u(j: int) -> slice:
+            return slice(self._iu + NU * j, self._iu + NU * (j + 1))
+        for j in range(n):  # every move is the later of one change and the earlier of the next
+            m[u(j), u(j)] = 2 * s
+            if j > 0:
+                m[u(j), u(j - 1)] = -s
+                m[u(j - 1), u(j)] = -s
+        x_n = slice(NX * n, NX * (n + 1))
+        m[x_n, x_n] = k.T @ s @ k
+        m[x_n, u(n - 1)] = k.T @ s
+        m[u(n - 1), x_n] = s @ k
+        return m.tocsr()
+
     def _cache_step_constants(self) -> None:
         """Per-step constants and views, so ``step`` does no more than it must."""
         t, n, NX = self.tuning, self.horizon, self.nx
-        self._q_mat, self._r_mat, self._p_inf = self._q_full, t.r, self.lqr.p
+        self._q_mat, self._r_mat, self._p_terminal = self._q_full, t.r, self.terminal_cost
+        self._r_weights = np.repeat(self._input_weights, NU)
+        self._s_mat = t.s if np.any(t.s) else None
         self._neg_k = -self.lqr.k
         self._du_ts = t.u_rate_max_per_s * t.ts_s
         self._dyn_l = self._l[NX:NX * (n + 1)].reshape(n, NX)  # views: one write fills every stage
@@ -228,7 +276,7 @@ class MpcController:
 
     # -- per-step vector updates ---------------------------------------------------------------
     def _set_vectors(self, x0: np.ndarray, first_move: tuple[np.ndarray, np.ndarray], x_s: np.ndarray,
-                     u_s: np.ndarray, d_mps2: np.ndarray) -> None:
+                     u_s: np.ndarray, d_mps2: np.ndarray, u_prev: np.ndarray) -> None:
         """Load one step's vectors. The QP's positions are relative to ``x0``'s (the model is
         translation invariant; only the position bounds move), so OSQP's relative tolerances
         mean the same 1 m from home as 500 m from it."""
@@ -240,10 +288,17 @@ class MpcController:
         self._pos_lo[:] = -self._pos_max - origin
         self._pos_hi[:] = self._pos_max - origin
         self._q[:NX * n] = -(x_s[:n] @ self._q_mat).ravel()
-        self._q[NX * n:NX * (n + 1)] = -self._p_inf @ x_s[n]
-        self._q[self._iu:self._is] = -(u_s[:n] @ self._r_mat).ravel()
+        self._q[NX * n:NX * (n + 1)] = -self._p_terminal @ x_s[n]
+        self._q[self._iu:self._is] = -(u_s[:n] @ self._r_mat).ravel() * self._r_weights
+        if self._s_mat is not None:
+            s = self._s_mat
+            self._q[self._iu:self._iu + NU] -= s @ u_prev  # the change from the input sent
+            c = -self._neg_k @ x_s[n] + u_s[n]           # u_N = c - K x_N, the terminal law
+            self._q[NX * n:NX * (n + 1)] += self._neg_k.T @ s @ c
+            self._q[self._iu + NU * (n - 1):self._is] -= s @ c
         self._l[:NX] = self._u[:NX] = x0
         self._dyn_l[:] = self._dyn_u[:] = self.model.bd @ d_mps2
+        self._dyn_l[0] = self._dyn_u[0] = self.first_model.bd @ d_mps2
         self._l[self._row_u:self._row_u + NU], self._u[self._row_u:self._row_u + NU] = first_move
         if self.terminal_set is not None:
             row = self._row_terminal
@@ -272,10 +327,10 @@ class MpcController:
         self._attitude = np.zeros(2)
         """Roll and pitch (rad) as of when the next setpoint takes effect (attitude model)."""
         self._last_solution: tuple[np.ndarray, np.ndarray] | None = None
-        self.qp_inputs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.qp_inputs: tuple[np.ndarray, ...] | None = None
         """The last step's QP data in the model frame: the state carried over the latency (with
-        the attitude, if modelled), the state and input targets (N+1 rows) and the disturbance
-        (m/s^2); for the bench's plain-QP reference."""
+        the attitude, if modelled), the state and input targets (N+1 rows), the disturbance
+        (m/s^2) and the input sent before; for the bench's plain-QP reference."""
         self._solver.warm_start(x=np.zeros(self._q.size), y=np.zeros(self._l.size))
 
     def _warm_start_from_last_solution(self) -> None:
@@ -292,7 +347,7 @@ class MpcController:
         (``u_prev`` the one of the period that just ended), as of when the new one takes effect."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
         n = self.horizon
-        rows = reference_rows(reference, n + 1).copy()
+        rows = rows_at(reference, self.tuning.ts_s, self.tuning.latency_s + self.stage_times_s)
         reach = self.tuning.reference_distance_max_m
         rows[:, :3] = x[:3] + np.clip(rows[:, :3] - x[:3], -reach, reach)
         acting = u_prev
@@ -315,8 +370,8 @@ class MpcController:
             x_s = np.hstack([x_s, u_s[:, :2]])     # at rest the attitude is its setpoint
         disturbance = d.copy() if self._observer is not None else None
         lo, hi = first_move_bounds(u_prev, self.tuning)
-        self.qp_inputs = (x, x_s, u_s, d)
-        self._set_vectors(x, (lo, hi), x_s, u_s, d)
+        self.qp_inputs = (x, x_s, u_s, d, u_prev)
+        self._set_vectors(x, (lo, hi), x_s, u_s, d, u_prev)
         try:
             res = self._solve()
             status_val, iterations = res.info.status_val, res.info.iter
@@ -379,7 +434,7 @@ class MpcController:
                                      np.zeros(self.nx - 3)])
                 self._set_vectors(x0, first_move_bounds(np.zeros(NU), self.tuning),
                                   np.zeros((self.horizon + 1, self.nx)), self._no_targets,
-                                  np.zeros(3))
+                                  np.zeros(3), np.zeros(NU))
                 res = self._solve()
                 if res.info.status_val in (_S.OSQP_PRIMAL_INFEASIBLE, _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE):
                     raise TuningError(

@@ -82,6 +82,10 @@ class Tuning:
     """Stage cost Q on ``x - x_ref`` (1/m^2 on positions, s^2/m^2 on velocities), 6x6 PSD."""
     input_cost_r: tuple[tuple[float, ...], ...] = _diag(1.0, 1.0, 0.1)
     """Stage cost R on ``u - u_s`` (1/rad^2 on angles, 1/N^2 on dc), 3x3 PD."""
+    input_change_cost_s: tuple[tuple[float, ...], ...] = _diag(2.0, 2.0, 0.02)
+    """Cost S on the change between consecutive moves, ``u_k - u_{k-1}`` (``u_{-1}`` the input
+    sent; units as R), 3x3 PSD; 0 = none (the paper). The terminal cost then carries S along
+    the LQR law, so it stays the exact cost-to-go of the terminal controller."""
     terminal_set: str = "hard"
     """Terminal constraint x_N in O_inf: ``"hard"``, ``"soft"`` (exact-penalty slack) or ``"none"``."""
     state_slack_penalty: float = 1.0e4
@@ -180,6 +184,11 @@ class Tuning:
         return _read_only(np.array(self.input_cost_r, dtype=float))
 
     @functools.cached_property
+    def s(self) -> np.ndarray:
+        """S as a (3, 3) array."""
+        return _read_only(np.array(self.input_change_cost_s, dtype=float))
+
+    @functools.cached_property
     def weight_n(self) -> float:
         """m * g (N)."""
         return self.mass_kg * GRAVITY_MPS2
@@ -242,7 +251,7 @@ class Tuning:
 _TABLES: dict[str, tuple[str, ...]] = {
     "vehicle": ("mass_kg", "rotor_count", "rotor_thrust_max_n", "thrust_usable_fraction"),
     "model": ("ts_s", "control_dt_s", "discretisation", "latency_s", "attitude_time_constant_s"),
-    "mpc": ("horizon_steps", "state_cost_q", "input_cost_r", "terminal_set",
+    "mpc": ("horizon_steps", "state_cost_q", "input_cost_r", "input_change_cost_s", "terminal_set",
             "state_slack_penalty", "terminal_slack_penalty", "reference_distance_max_m"),
     "limits": ("pos_abs_max_m", "vel_abs_max_mps", "tilt_abs_max_deg", "dc_abs_max_n",
                "tilt_rate_max_degps", "dc_rate_max_nps"),
@@ -314,6 +323,7 @@ def _validate(t: Tuning) -> None:
                     f"{t.rotor_thrust_max_n} N cannot lift {t.mass_kg} kg ({t.weight_n:.2f} N)")
     _check_cost("state_cost_q", t.state_cost_q, 6, definite=False)
     _check_cost("input_cost_r", t.input_cost_r, 3, definite=True)
+    _check_cost("input_change_cost_s", t.input_change_cost_s, 3, definite=False)
 
 
 def _check_cost(name: str, value: Any, n: int, *, definite: bool) -> None:
@@ -366,7 +376,7 @@ def tuning_from_dict(d: dict[str, Any], base: Tuning | None = None) -> Tuning:
                 raise TuningError(f"{table}.{key}: unknown field{hint}")
             if key == "state_cost_q":
                 value = _as_matrix(key, value, 6)
-            elif key == "input_cost_r":
+            elif key in ("input_cost_r", "input_change_cost_s"):
                 value = _as_matrix(key, value, 3)
             elif isinstance(value, int) and not isinstance(value, bool) and isinstance(
                     getattr(Tuning, key, None), float):

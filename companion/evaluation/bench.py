@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from companion.control.factory import make_controller
+from companion.control.interface import reference_row_count
 from companion.control.mpc import MpcController
 from companion.evaluation.plain_qp import PlainQp
 from companion.flight.mission import stage_means
@@ -99,7 +100,7 @@ def fly_closed_loop(controller, tuning: Tuning, steps: int, seed: int = 0, scena
     x, u = np.zeros(6), np.zeros(3)
     for k in range(steps):
         reference = bench_reference(scenario, k * tuning.control_dt_s, tuning.ts_s,
-                                    tuning.horizon_steps + 1)
+                                    reference_row_count(tuning))
         t0 = time.perf_counter()
         out = controller.step(x, reference, u)
         seconds = time.perf_counter() - t0

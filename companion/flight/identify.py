@@ -38,6 +38,7 @@ from typing import Any, Callable, TextIO
 import numpy as np
 
 from companion.control.factory import make_controller
+from companion.control.interface import reference_row_count
 from companion.control.identification import (AXES, FopdtFit, IdentificationError, LinearFit,
                                               VehicleModel, Window, check_fit, drag_usable,
                                               fit_fopdt, fit_velocity_model, heading_frame,
@@ -478,7 +479,7 @@ class _Identify:
             self.solver, self.controller.step,
             self.state_feed.state(state, state.x, t, self.u_prev, np.zeros(3),
                                   state.vehicle_time_s),
-            m.horizon(t, self.tuning.ts_s, self.tuning.horizon_steps + 1), self.u_prev)
+            m.horizon(t, self.tuning.ts_s, reference_row_count(self.tuning)), self.u_prev)
         limit = max(1.0, 4.0 * self.cfg.safety.setpoint_timeout_s * self.clock.wall_per_clock_s())
         try:
             out = await asyncio.wait_for(asyncio.shield(solve), limit)

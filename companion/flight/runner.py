@@ -39,6 +39,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from companion.control.factory import make_controller
+from companion.control.interface import reference_row_count
 from companion.control.setpoint import attitude_setpoint
 from companion.control.tuning import Tuning
 from companion.control.velocity_bias import VelocityBiasParams
@@ -389,7 +390,7 @@ class _Flight:
                     self.solver, _timed_step, self.controller,
                     self.state_feed.state(state, state.x, t, self.u_prev, self.disturbance,
                                           state.vehicle_time_s),
-                    machine.horizon(t, self.tuning.ts_s, self.tuning.horizon_steps + 1),
+                    machine.horizon(t, self.tuning.ts_s, reference_row_count(self.tuning)),
                     self.u_prev)
                 # The watchdog stops the stream long before this; the limit only keeps the loop
                 # itself going (to hold and land) if a solve never returns.

@@ -2,7 +2,7 @@
 
 import math
 
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from sitl_plant.dynamics import rotor_wrench
@@ -23,9 +23,17 @@ def close(a, b, tol=1e-9):
     return all(abs(x - y) <= tol for x, y in zip(a, b))
 
 
+def wrapped(angle_rad: float) -> float:
+    """The angle in [-pi, pi): yaw pi and -pi are the same heading."""
+    return (angle_rad + math.pi) % (2 * math.pi) - math.pi
+
+
 @given(tilt, tilt, angle)
+@example(1.5, -1.5, math.pi)          # found by hypothesis: comes back as yaw -pi
 def test_euler_round_trip(roll, pitch, yaw):
-    assert close(euler_from_quat(quat_from_euler(roll, pitch, yaw)), (roll, pitch, yaw), 1e-7)
+    back = euler_from_quat(quat_from_euler(roll, pitch, yaw))
+    assert close(back[:2], (roll, pitch), 1e-7)
+    assert abs(wrapped(back[2] - yaw)) <= 1e-7
 
 
 def test_known_rotations():

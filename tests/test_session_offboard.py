@@ -207,3 +207,28 @@ def test_landing_in_offboard_disarms_only_at_low_thrust():
     assert s.plant.landed and s.armed  # touched down, thrust near hover: not "landed" for PX4
     d.stream_setpoints(until=10.0, rate_hz=20, thrust=0.05)
     assert not s.armed  # low thrust on the ground for COM_DISARM_LAND: disarmed by landing
+
+
+def test_a_late_timer_still_starts_the_loss_failsafe_on_the_10_hz_check_grid():
+    """An overloaded host stalls the session's timer (past max_catch_up_s: the missed deadlines
+    are skipped and the 50 Hz supervision restarts off its grid): the failsafe must still start
+    at the commander's 10 Hz check, as the truth rows record it, not at the next supervision."""
+    d = SessionDriver(make_session())
+    _fly_offboard(d)
+    s = d.session
+    last_sp = s.log_status().sp_rx_t_s
+    check = math.ceil((last_sp + 1.0 + 1e-6) / 0.1) * 0.1
+    d.run_until(last_sp + 0.3)
+    stalled = last_sp + 0.3 + s.config.max_catch_up_s + 0.013
+    late_timers = s.counters.late_timers
+    s.handle_timer(stalled)
+    assert s.counters.late_timers == late_timers + 1         # the stall was taken as one
+    d.run_until(check - 0.05)
+    s.pop_log_batches()
+    s.handle_timer(check + 0.015)                          # and wakes 15 ms late for the check
+    d.run_until(check + 0.2)
+    batches = s.pop_log_batches()
+    last_before = [b for b in batches if not b[1].failsafe][-1]
+    first_failsafe = next(b for b in batches if b[1].failsafe)
+    assert last_before[0][-1].t_s == pytest.approx(check, abs=1e-9)
+    assert first_failsafe[0][0].t_s - check == pytest.approx(s.plant.dt_s, abs=1e-9)

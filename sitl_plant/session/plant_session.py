@@ -301,8 +301,11 @@ class PlantSession:
     # ------------------------------------------------------------------ time
 
     def _earliest_deadline(self) -> float:
-        return min(self._next_supervision_s, self.links.next_due_s(),
-                   self.param_service.next_due_s())
+        """The next thing due: supervision, a stream, a parameter, or the offboard-loss check
+        (PX4's commander runs it on its own 10 Hz grid, whenever our timer happens to wake)."""
+        t = min(self._next_supervision_s, self.links.next_due_s(), self.param_service.next_due_s())
+        loss = self.commander.offboard_loss_deadline_s()
+        return t if loss is None or loss <= self._now else min(t, loss)
 
     def _run_deadline(self, t: float) -> None:
         self._advance(t)

@@ -232,3 +232,17 @@ def test_a_late_timer_still_starts_the_loss_failsafe_on_the_10_hz_check_grid():
     first_failsafe = next(b for b in batches if b[1].failsafe)
     assert last_before[0][-1].t_s == pytest.approx(check, abs=1e-9)
     assert first_failsafe[0][0].t_s - check == pytest.approx(s.plant.dt_s, abs=1e-9)
+
+
+def test_a_stall_across_the_loss_check_still_starts_the_failsafe_on_it():
+    d = SessionDriver(make_session())
+    _fly_offboard(d)
+    s = d.session
+    last_sp = s.log_status().sp_rx_t_s
+    check = math.ceil((last_sp + 1.0 + 1e-6) / 0.1) * 0.1
+    d.run_until(check - 0.1)
+    s.pop_log_batches()
+    s.handle_timer(check + s.config.max_catch_up_s)         # a stall over the check
+    batches = s.pop_log_batches()
+    assert not batches[0][1].failsafe and batches[0][0][-1].t_s == pytest.approx(check, abs=1e-9)
+    assert batches[1][1].failsafe

@@ -153,7 +153,8 @@ class PlantSession:
         its own time, so a late call (an event loop wakes with millisecond granularity, which
         at 10x is 10 ms of flight) still streams at the configured rates. A call more than
         ``config.max_catch_up_s`` late skips the missed deadlines instead (counted in
-        ``counters.late_timers``), as an overloaded PX4 would.
+        ``counters.late_timers``), as an overloaded PX4 would, except the offboard-loss check:
+        the failsafe starts on its 10 Hz check whatever the host did.
 
         In lockstep ``now`` is capped at the time a stamp allowed; reaching it sends the tick
         (:meth:`_lockstep_reached`).
@@ -161,6 +162,9 @@ class PlantSession:
         now = self._lockstep_cap(now)
         if now - self._earliest_deadline() > self.config.max_catch_up_s:
             self.counters.late_timers += 1
+            loss = self.commander.offboard_loss_deadline_s()
+            if loss is not None and self._now < loss <= now:
+                self._run_deadline(loss)  # the failsafe still starts on its check, not now
             self._run_deadline(now)
             return
         while True:

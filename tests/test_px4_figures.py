@@ -39,12 +39,14 @@ def test_truth_positions_relative_to_where_the_vehicle_armed():
 
 
 def test_the_median_table_takes_each_figure_over_the_flights_that_have_it():
-    def flight(rise_n, rms):
-        return {"mission": "paper", "controller": "mpc",
+    def flight(rise_n, rms, outcome="landed"):
+        return {"mission": "paper", "controller": "mpc", "outcome": outcome,
                 "estimate": {"rise_s": (rise_n, 1.0, math.nan), "overshoot_m": (0.01, 0.02, 0.03),
                              "hold_p2p_m": (0.04, 0.05, 0.06), "hold_rms_3d_m": rms}}
-    text = median_table([flight(0.8, 0.05), flight(math.nan, 0.07), flight(1.2, 0.30)])
+    text = median_table([flight(0.8, 0.05), flight(math.nan, 0.07), flight(1.2, 0.30),
+                         flight(9.0, 9.0, outcome="aborted: watchdog")])
     row = text.splitlines()[2]
-    # north: the median of 0.8 and 1.2, from 2 of 3 flights; down: no flight had a rise
-    assert row == ("| paper | mpc | estimate | 3 | 1.00 (2) / 1.00 / – | 1.0 / 2.0 / 3.0 | "
+    # north: the median of 0.8 and 1.2, from 2 of the 3 that landed; down: none had a rise;
+    # the aborted flight counts as flown, not in the figures
+    assert row == ("| paper | mpc | estimate | 3/4 | 1.00 (2) / 1.00 / – | 1.0 / 2.0 / 3.0 | "
                    "4.0 / 5.0 / 6.0 | 7.0 |")

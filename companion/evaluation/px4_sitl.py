@@ -189,15 +189,17 @@ def table(results: list[dict]) -> str:
 
 
 def median_table(results: list[dict]) -> str:
-    """Per mission, controller and source: the median of each figure over the flights, with the
-    number of flights that had it (a rise needs a 10 % and a 90 % crossing)."""
-    lines = ["| mission | controller | source | flights | rise n/e/d (s) | overshoot n/e/d (cm) | "
+    """Per mission, controller and source: the median of each figure over the flights that
+    landed (``landed/flown``), with the number of them that had it (a rise needs a 10 % and a
+    90 % crossing)."""
+    lines = ["| mission | controller | source | landed/flown | rise n/e/d (s) | overshoot n/e/d (cm) | "
              "hold p2p n/e/d (cm) | hold RMS (cm) |", "|---|---|---|---|---|---|---|---|"]
     keys = dict.fromkeys((r["mission"], r["controller"]) for r in results)
     for mission, controller in keys:
         group = [r for r in results if (r["mission"], r["controller"]) == (mission, controller)]
+        landed = [r for r in group if r["outcome"] == "landed"]
         for source in ("estimate", "truth"):
-            figs = [r[source] for r in group if source in r]
+            figs = [r[source] for r in landed if source in r]
             if not figs:
                 continue
 
@@ -209,7 +211,7 @@ def median_table(results: list[dict]) -> str:
                     out.append("–" if ok.size == 0 else
                                f"{np.median(ok) * scale:.{digits}f}" + ("" if ok.size == len(figs) else f" ({ok.size})"))
                 return " / ".join(out)
-            lines.append(f"| {mission} | {controller} | {source} | {len(figs)} | {med('rise_s')} | "
+            lines.append(f"| {mission} | {controller} | {source} | {len(landed)}/{len(group)} | {med('rise_s')} | "
                          f"{med('overshoot_m', 100, 1)} | {med('hold_p2p_m', 100, 1)} | "
                          f"{med('hold_rms_3d_m', 100, 1)} |")
     return "\n".join(lines)
@@ -250,7 +252,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     (out / "px4-figures.json").write_text(json.dumps(results, indent=1))
     text = table(results)
     if args.repeat > 1:
-        text += "\n\nMedians over the flights (in brackets: how many had the figure, if not all):\n\n" \
+        text += "\n\nMedians over the flights that landed (in brackets: how many had the figure, if not all):\n\n" \
             + median_table(results)
     (out / "px4-figures.md").write_text(text + "\n")
     print(text)

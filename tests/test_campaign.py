@@ -2,7 +2,7 @@
 on 127.0.0.1 (free ports), real MAVSDK, the real flight loop, in lockstep at full speed (the
 campaign's default).
 
-Two controllers × two seeds of a short breeze hover, then the same command with a third seed
+Two controllers × one seed of a short breeze hover, then the same command with a second seed
 (only the new flights fly), then the report; the same grid flown twice gives the same figures;
 and input that must be refused (exit 2) before any flight.
 """
@@ -41,7 +41,7 @@ def plant_pids(marker: str) -> list[int]:
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
     root = tmp_path_factory.mktemp("campaign")
-    grid = short_grid(root / "grid", controllers=("mpc", "pid"), seeds=2)
+    grid = short_grid(root / "grid", controllers=("mpc", "pid"))
     out = root / "out"
     argv = [str(grid), "--engine", "local", "--jobs", "2", "--out", str(out)]
     first = campaign.main(argv)
@@ -49,7 +49,7 @@ def flown(tmp_path_factory):
     text_after_first = table.read_text()
     again = campaign.main(argv)                       # nothing left: flies nothing
     unchanged = table.read_text() == text_after_first
-    more = campaign.main(argv + ["--seeds", "3"])     # one seed more: 2 new flights
+    more = campaign.main(argv + ["--seeds", "2"])     # one seed more: 2 new flights
     yield dict(root=root, grid=grid, out=out, codes=(first, again, more),
                first_text=text_after_first, unchanged=unchanged)
     assert plant_pids(str(root)) == []
@@ -58,15 +58,15 @@ def flown(tmp_path_factory):
 def test_every_flight_is_one_row_with_its_figures_cost_and_logs(flown):
     assert flown["codes"] == (0, 0, 0)
     rows = read_table(flown["out"] / campaign.TABLE_NAME)
-    assert len(rows) == 6 and len({r["key"] for r in rows}) == 6
+    assert len(rows) == 4 and len({r["key"] for r in rows}) == 4
     assert sorted((r["controller"], r["seed"]) for r in rows) == [
-        (c, str(s)) for c in ("mpc", "pid") for s in range(3)]
+        (c, str(s)) for c in ("mpc", "pid") for s in range(2)]
     for r in rows:
         assert (r["status"], r["outcome"], r["case"], r["mission"]) == (
             "ok", "landed", "short", "short.toml"), r["run_id"]
         assert (r["lockstep"], r["speed_factor"], r["lockstep_timeouts"]) == ("1", "0", "0")
         assert float(r["wall_s"]) > 1.0 and float(r["cpu_s"]) > 0.5
-        assert 10.0 < float(r["sim_s"]) < 60.0              # takeoff, 4 s hover, landing
+        assert 10.0 < float(r["sim_s"]) < 60.0              # takeoff, 2 s hover, landing
         assert math.isfinite(float(r["rms_3d_m"])) and math.isfinite(float(r["max_tilt_deg"]))
         for col in ("flight_log", "truth_log"):
             assert (flown["out"] / r[col]).is_file() and not os.path.isabs(r[col])
@@ -85,7 +85,7 @@ def test_the_same_command_resumes_and_flies_only_what_is_missing(flown):
     assert flown["unchanged"]
     text = (flown["out"] / campaign.TABLE_NAME).read_text()
     assert text.startswith(flown["first_text"])           # the first rows were kept as they were
-    assert len(text.splitlines()) == 1 + 6
+    assert len(text.splitlines()) == 1 + 4
 
 
 def test_report_tables_agree_with_the_rows_and_plots_are_written(flown):
@@ -98,10 +98,10 @@ def test_report_tables_agree_with_the_rows_and_plots_are_written(flown):
     for ctl in ("mpc", "pid"):
         values = np.array([float(r["rms_3d_m"]) for r in rows if r["controller"] == ctl])
         mean_cm = f"{100 * values.mean():#.3g}".rstrip(".")   # 3 significant digits
-        assert f"| short | 1 | default | {ctl} | 3 | {mean_cm} |" in md, (ctl, mean_cm)
+        assert f"| short | 1 | default | {ctl} | 2 | {mean_cm} |" in md, (ctl, mean_cm)
     ratio = (sum(float(r["rms_3d_m"]) for r in rows if r["controller"] == "mpc")
              / sum(float(r["rms_3d_m"]) for r in rows if r["controller"] == "pid"))
-    assert f"| short | 1 | default | mpc | 3 | {ratio:#.3g} |" in md
+    assert f"| short | 1 | default | mpc | 2 | {ratio:#.3g} |" in md
     for metric in ("rms_3d_m", "max_tilt_deg"):
         png = report_dir / "figures" / f"{metric}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000

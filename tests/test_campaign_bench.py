@@ -35,7 +35,7 @@ def test_summary_figures_and_projections_on_constructed_trials():
 
 
 def test_tiny_bench_measures_throughput_and_cpu_cost(tmp_path, capsys):
-    grid = short_grid(tmp_path / "grid", hold_s=2.0)
+    grid = short_grid(tmp_path / "grid")
     out = tmp_path / "bench"
     logs = tmp_path / "logs"
     code = campaign.main(["bench", "--grid", str(grid), "--case", "short", "--workers", "1,2",

@@ -307,10 +307,10 @@ def test_bundled_example_is_shipped_as_package_data():
     assert (resources.files("companion") / "campaigns" / "example.toml").is_file()
 
 
-def short_grid(folder: Path, *, controllers=("mpc",), levels=(1.0,), seeds=1, hold_s=4.0,
+def short_grid(folder: Path, *, controllers=("mpc",), levels=(1.0,), seeds=1, hold_s=2.0,
                speed_factor=None, lockstep=None, retries=1, extra: str = "") -> Path:
     """A grid of one short hover case ("short": the breeze, a ``hold_s`` hover at 1.5 m) for
-    the tests that fly (about 16 simulated s), at the campaign's default run settings (lockstep
+    the tests that fly (about 12 simulated s), at the campaign's default run settings (lockstep
     at full speed) unless ``speed_factor`` or ``lockstep`` say otherwise. One retry, as
     campaigns have by default."""
     run = "".join(f"{k} = {v}\n" for k, v in (

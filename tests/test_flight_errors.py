@@ -27,20 +27,23 @@ CASES = [
 
 
 def test_bad_files_are_refused_before_arming(tmp_path):
+    async def refuse(plant, i, name, body, option):
+        path = tmp_path / f"case{i}" / name
+        path.parent.mkdir()
+        path.write_text(body)
+        log = path.parent / "flight.csv"
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "companion", "fly", "--connect", plant.connect_url,
+            option, str(path), "--log", str(log), "--quiet",
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        out, err = await asyncio.wait_for(proc.communicate(), 30.0)
+        return proc.returncode, err.decode(), log.exists()
+
     async def run():
-        results = []
         async with PlantProcess(speed_factor=2.0, log_path=tmp_path / "plant.csv") as plant:
-            for i, (name, body, option, _) in enumerate(CASES):
-                path = tmp_path / f"case{i}" / name
-                path.parent.mkdir()
-                path.write_text(body)
-                log = path.parent / "flight.csv"
-                proc = await asyncio.create_subprocess_exec(
-                    sys.executable, "-m", "companion", "fly", "--connect", plant.connect_url,
-                    option, str(path), "--log", str(log), "--quiet",
-                    stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
-                out, err = await asyncio.wait_for(proc.communicate(), 30.0)
-                results.append((proc.returncode, err.decode(), log.exists()))
+            # all at once: each is refused before it connects
+            results = await asyncio.gather(*(refuse(plant, i, name, body, option)
+                                             for i, (name, body, option, _) in enumerate(CASES)))
             await asyncio.sleep(0.3)
         return results
 

@@ -367,8 +367,10 @@ def test_identify_flies_and_finds_the_plants_attitude_loop(plant, tmp_path):
     truth_t63, traces = true_step(PLANTS[plant])
     out = tmp_path / f"{plant}.toml"
     t0 = time.monotonic()
-    # the default plant with the command's defaults; one doublet per axis on the others
-    extra = () if plant == "default" else ("--repeats", "1")
+    # the default plant with the command's defaults; on the others one doublet per axis, no
+    # thrust doublet (nothing here checks its fit), at 1.5 m (a shorter climb and descent)
+    extra = () if plant == "default" else ("--repeats", "1", "--thrust-step", "0",
+                                           "--altitude", "1.5")
     rc, stdout, stderr, log = asyncio.run(_identify(PLANTS[plant], out, *extra))
     wall = time.monotonic() - t0
     print(f"\n{plant}: {wall:.1f} s wall\n{stdout}")
@@ -396,7 +398,8 @@ def test_identify_flies_and_finds_the_plants_attitude_loop(plant, tmp_path):
 def test_an_unsafe_excitation_aborts_lands_and_writes_nothing(tmp_path):
     from conftest import read_truth
     out = tmp_path / "unsafe.toml"
-    rc, stdout, stderr, log = asyncio.run(_identify([], out, "--envelope-m", "0.2"))
+    rc, stdout, stderr, log = asyncio.run(_identify([], out, "--envelope-m", "0.2",
+                                                    "--altitude", "1.5"))
     assert rc == 2, stdout + stderr
     assert "unsafe excitation" in stderr and "envelope: left the 0.2 m box" in stderr
     assert not out.exists() and not out.with_suffix(".png").exists()

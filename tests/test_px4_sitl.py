@@ -354,13 +354,13 @@ def test_px4_sitl_hovers_at_its_hover_thrust_and_holds_altitude():
 
 def test_the_plant_hovers_at_px4s_hover_thrust_and_holds_altitude():
     """The same check against the bundled plant: its position controller holding the take-off
-    altitude flies PX4 SITL's hover thrust (run at twice real time; the check is on vehicle
-    time)."""
+    altitude flies PX4 SITL's hover thrust (run at four times real time; the check is on
+    vehicle time)."""
     sock = free_udp_socket()
     client = MavClient(sock, system_id=245, component_id=191,
                        mav_type=mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
     try:
-        with PlantProcess("--speed-factor", "2", offboard_remote_port=client.port,
+        with PlantProcess("--speed-factor", "4", offboard_remote_port=client.port,
                           gcs_remote_port=free_udp_port()):
             flight = fly_hover(client, ready_timeout_s=20.0)
     finally:

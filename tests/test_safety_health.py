@@ -24,7 +24,9 @@ name = "short hop"
 pos_ned_m = [0.0, 0.0, -1.0]
 hold_s = 0.5
 """
-FAST_CONFIG = "[flight]\nstart_settle_s = 0.5\n[safety]\nhold_before_land_s = 0.5\n"
+# preflight_timeout_s also bounds the wait for a failed health check to clear (5 s by default)
+FAST_CONFIG = ("[flight]\nstart_settle_s = 0.5\npreflight_timeout_s = 3.0\n"
+               "[safety]\nhold_before_land_s = 0.5\n")
 
 
 async def inject_from_ground_station(plant: PlantProcess, unit: FailureUnit) -> None:
@@ -62,7 +64,7 @@ async def fly_with_gyro_failure(tmp_path, *fly_args: str):
             if proc.returncode is None:
                 proc.kill()
                 await proc.wait()
-        await asyncio.sleep(1.5)    # the plant's log is flushed at least every second
+        await asyncio.sleep(0.2)    # the plant flushes its log when it stops
         truth_path = plant.log_path
     return proc.returncode, out.decode(), err.decode(), read_truth(truth_path)
 

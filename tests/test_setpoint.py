@@ -31,6 +31,20 @@ def test_the_thrust_gives_the_linear_models_acceleration_at_any_tilt(u, yaw_deg)
     np.testing.assert_allclose(accel, [-G * pitch, G * roll, -dc / mass], atol=1e-9)
 
 
+def test_the_thrust_vector_tilt_is_limited_keeping_the_vertical_acceleration():
+    """30 deg of roll asked for at a fifth of the weight's thrust would tilt the thrust 69 deg:
+    it is held at 45 deg (PX4's MPC_TILTMAX_AIR), the vertical acceleration kept, the horizontal
+    one short but in the asked direction."""
+    mass, hover = 1.0, 0.5
+    u = [math.radians(30.0), 0.0, -0.8 * mass * G]
+    sp = attitude_setpoint(u, 0.0, mass, hover)
+    f = specific_force(sp, hover)
+    assert math.degrees(math.atan2(math.hypot(f[0], f[1]), -f[2])) == pytest.approx(45.0, abs=1e-9)
+    assert f[2] + G == pytest.approx(0.8 * G, abs=1e-9)          # the vertical part as asked
+    assert abs(f[0]) < 1e-9 and 0 < f[1] < G * math.radians(30.0)  # east, short of g * roll
+    assert attitude_setpoint(u, 0.0, mass, hover, tilt_max_deg=80.0).roll_deg > 60.0
+
+
 def test_small_tilts_are_the_euler_angles():
     sp = attitude_setpoint(np.array([0.05, -0.03, 0.0]), 0.0, 1.0, 0.5)
     assert sp.roll_deg == pytest.approx(math.degrees(0.05), rel=2e-3)

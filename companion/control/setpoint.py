@@ -71,7 +71,12 @@ def _quaternion_from_rotation(rot: np.ndarray) -> np.ndarray:
     return quaternion_from_euler(roll, pitch, yaw)
 
 
-def attitude_setpoint(u: np.ndarray, yaw_rad: float, mass_kg: float, hover_thrust_norm: float) -> AttitudeSetpoint:
+TILT_MAX_DEG = 45.0
+"""Largest tilt of the thrust vector a setpoint may ask for (deg): PX4's MPC_TILTMAX_AIR default."""
+
+
+def attitude_setpoint(u: np.ndarray, yaw_rad: float, mass_kg: float, hover_thrust_norm: float,
+                      tilt_max_deg: float = TILT_MAX_DEG) -> AttitudeSetpoint:
     """Convert the controller input ``u = (roll_rad, pitch_rad, dc_n)`` and a yaw setpoint.
 
     ``u`` is read as the linear model reads it: the acceleration it asks for, NED,
@@ -81,7 +86,10 @@ def attitude_setpoint(u: np.ndarray, yaw_rad: float, mass_kg: float, hover_thrus
     the model's input gain holds at any tilt and on both axes at once (ZYX Euler angles of
     (roll, pitch) instead give tan/cos: +9 % north and +23 % east at 28 deg on both axes).
     ``thrust_norm = hover * |specific force| / g``, clipped to [0, 1]; at or below free fall
-    (dc <= -m g) the thrust is 0 and the attitude level at ``yaw_rad``.
+    (dc <= -m g) the thrust is 0 and the attitude level at ``yaw_rad``. The thrust vector's tilt
+    is limited to ``tilt_max_deg`` keeping its vertical part (PX4's limitTilt, vertical first):
+    a large horizontal acceleration at low thrust would otherwise lay the vehicle on its side
+    (87 deg was measured on a mismatched model); beyond the limit the horizontal part falls short.
     Raises ValueError for non-finite input or non-positive mass / hover thrust.
     """
     u = np.asarray(u, dtype=float)
@@ -97,6 +105,10 @@ def attitude_setpoint(u: np.ndarray, yaw_rad: float, mass_kg: float, hover_thrus
     accel = np.array([-GRAVITY_MPS2 * pitch, GRAVITY_MPS2 * roll, -dc / mass_kg])
     specific = accel - np.array([0.0, 0.0, GRAVITY_MPS2])     # thrust per unit mass, NED
     lifting = specific[2] < 0.0
+    horizontal = math.hypot(specific[0], specific[1])
+    room = -specific[2] * math.tan(math.radians(tilt_max_deg))
+    if lifting and horizontal > room:
+        specific[:2] *= room / horizontal
     rot = _attitude_from_body_z(-specific if lifting else np.array([0.0, 0.0, 1.0]), yaw_rad)
     q = _quaternion_from_rotation(rot)
     if q[0] < 0:

@@ -111,10 +111,13 @@ MUTATIONS: tuple[Mutation, ...] = (
         ("tests/test_closed_loop_nonlinear.py", "tests/test_setpoint.py")),
     Mutation(
         "setpoint-yaw-frame",
-        "roll/pitch applied in the yawed frame (ZYX Euler with the heading) instead of in NED",
+        "roll/pitch read in the yawed frame (the acceleration they ask for rotated by the "
+        "heading) instead of in NED",
         SETPOINT,
-        (("    rot = _attitude_from_body_z(tilt_rot[:, 2], yaw_rad)\n",
-          "    rot = rotation_from_quaternion(quaternion_from_euler(roll, pitch, yaw_rad))\n"),),
+        (("    accel = np.array([-GRAVITY_MPS2 * pitch, GRAVITY_MPS2 * roll, -dc / mass_kg])\n",
+          "    c, s = math.cos(yaw_rad), math.sin(yaw_rad)\n"
+          "    accel = np.array([-GRAVITY_MPS2 * (c * pitch + s * roll),\n"
+          "                      GRAVITY_MPS2 * (c * roll - s * pitch), -dc / mass_kg])\n"),),
         ("tests/test_closed_loop_nonlinear.py", "tests/test_setpoint.py")),
     Mutation(
         "metrics-rise-time-clamp",
@@ -132,9 +135,10 @@ MUTATIONS: tuple[Mutation, ...] = (
         "mpc-terminal-cost-q",
         "terminal cost Q instead of the Riccati solution P_inf (quadratic and linear terms)",
         MPC,
-        (("        blocks = [q] * n + [p] + [r] * n\n", "        blocks = [q] * n + [q] + [r] * n\n"),
-         ("self._q_mat, self._r_mat, self._p_inf = self._q_full, t.r, self.lqr.p",
-          "self._q_mat, self._r_mat, self._p_inf = self._q_full, t.r, self._q_full")),
+        (("        blocks = [q] * n + [p] + [w * r for w in self._input_weights]\n",
+          "        blocks = [q] * n + [q] + [w * r for w in self._input_weights]\n"),
+         ("self._q_mat, self._r_mat, self._p_terminal = self._q_full, t.r, self.terminal_cost",
+          "self._q_mat, self._r_mat, self._p_terminal = self._q_full, t.r, self._q_full")),
         ("tests/test_mpc.py",) + T_LOOP),
     Mutation(
         "mpc-horizon-off-by-one",
@@ -150,6 +154,19 @@ MUTATIONS: tuple[Mutation, ...] = (
         (("        self._a = np.block([[m.a, m.bd], [np.zeros((3, STATE_SIZE)), np.eye(3)]])\n",
           "        self._a = np.block([[m.a, -m.bd], [np.zeros((3, STATE_SIZE)), np.eye(3)]])\n"),),
         ("tests/test_observer.py",) + T_LOOP),
+    Mutation(
+        "mpc-first-stage-ts",
+        "the first stage predicted over ts_s though the move is applied for one control period",
+        MPC,
+        (("        self.first_model = self.model if dt_c == tuning.ts_s else self._model_over(dt_c)\n",
+          "        self.first_model = self.model\n"),),
+        ("tests/test_closed_loop.py", "tests/test_mpc.py")),
+    Mutation(
+        "velocity-bias-sign",
+        "the velocity bias added to the vehicle's velocity instead of removed",
+        "companion/control/velocity_bias.py",
+        (("        return v - self.bias_mps\n", "        return v + self.bias_mps\n"),),
+        ("tests/test_velocity_bias.py", "tests/test_state_feed.py")),
 )
 
 _GUARD_PLUGIN = textwrap.dedent('''

@@ -57,6 +57,28 @@ def test_unconstrained_first_move_is_minus_k_x(horizon):
         np.testing.assert_allclose(out.predicted_x[0], x, atol=1e-7)
 
 
+@pytest.mark.parametrize("horizon", [1, 5])
+def test_unconstrained_first_move_with_a_first_stage_of_one_control_period(horizon):
+    """control_dt_s = 0.05 s < ts_s: the first stage is the model over 0.05 s with its input
+    cost weighted 0.05 / 0.1, the later ones the ts model whose cost-to-go is the DARE's P (a
+    fixed point of the Riccati recursion), so the first move is one Riccati step:
+    u = -K0 x, K0 = (w R + B1' P B1)^-1 B1' P A1 (textbook, independent of the code)."""
+    t = dataclasses.replace(unconstrained(horizon_steps=horizon), control_dt_s=0.05)
+    model, first = linear_model(t.mass_kg, t.ts_s), linear_model(t.mass_kg, t.control_dt_s)
+    p = solve_discrete_are(model.a, model.b, t.q, t.r)
+    w = t.control_dt_s / t.ts_s
+    k0 = np.linalg.solve(w * t.r + first.b.T @ p @ first.b, first.b.T @ p @ first.a)
+    k_ts = np.linalg.solve(t.r + model.b.T @ p @ model.b, model.b.T @ p @ model.a)
+    mpc = MpcController(t)
+    rng = np.random.default_rng(horizon)
+    for _ in range(3):
+        x = rng.normal(0, 0.05, 6)
+        out = mpc.step(x, np.zeros(6), -k0 @ x)
+        assert out.status == "optimal"
+        np.testing.assert_allclose(out.u, -k0 @ x, atol=1e-5)
+        assert np.abs(k0 @ x - k_ts @ x).max() > 1e-3   # the ts law would be told apart
+
+
 def test_unconstrained_first_move_with_the_attitude_model_is_minus_k_x():
     """The 8-state model: the first move is the textbook LQR law on (x, the attitude that the
     lag gives from the last setpoint), from scipy's DARE."""

@@ -631,7 +631,8 @@ def _max_deg(angles_rad: np.ndarray) -> float:
     return float(np.degrees(np.max(angles_rad))) if angles_rad.size else float("nan")
 
 
-def _worst(values: list[float]) -> float:
+def worst(values: list[float]) -> float:
+    """The largest figure over the steps; NaN if there is none or one is NaN."""
     if not values or any(np.isnan(v) for v in values):
         return float("nan")
     return float(max(values))
@@ -701,11 +702,11 @@ def flight_metrics(t_s: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarr
         hold_stats = error_stats(tm, err[:, k], hold)
         axes.append(AxisMetrics(
             axis=name, steps=len(responses),
-            rise_time_s=_worst([r.rise_time_s for r in responses]),
-            lead_s=_worst([r.lead_s for r in responses]),
-            overshoot_m=_worst([r.overshoot_m for r in responses]),
-            overshoot_pct=_worst([r.overshoot_pct for r in responses]),
-            settling_time_s=_worst([r.settling_time_s for r in responses]),
+            rise_time_s=worst([r.rise_time_s for r in responses]),
+            lead_s=worst([r.lead_s for r in responses]),
+            overshoot_m=worst([r.overshoot_m for r in responses]),
+            overshoot_pct=worst([r.overshoot_pct for r in responses]),
+            settling_time_s=worst([r.settling_time_s for r in responses]),
             steady_state_error_m=sse, rms_m=stats.rms, max_abs_m=stats.max_abs,
             hold_rms_m=hold_stats.rms,
             hold_std_m=float(math.sqrt(max(hold_stats.rms**2 - hold_stats.mean**2, 0.0)))))

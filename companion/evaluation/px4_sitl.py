@@ -83,42 +83,56 @@ def truth_ned_m(rows: np.ndarray, origin_t_s: float) -> tuple[np.ndarray, np.nda
     return t, np.column_stack([north, east, -(rows[:, 3] - alt0)])
 
 
-PRE_STEP_WINDOW_S = 2.0
-"""How far before the step the rise-time window reaches, s (the MPC's preview is 1-2 s)."""
+MIN_STEP_M = 0.2
+"""Smallest reference step on an axis that gets step figures (m), as `evaluate`'s."""
 
 
 @dataclass(frozen=True)
 class Figures:
     rise_s: tuple[float, float, float]
+    """10-90 % rise per axis (worst step), from the true crossings; NaN without a step."""
+    lead_s: tuple[float, float, float]
+    """How long before the step its 10 % crossing came (worst step; negative: after it)."""
     overshoot_m: tuple[float, float, float]
     hold_p2p_m: tuple[float, float, float]
     hold_rms_3d_m: float
     mission_rms_3d_m: float
 
 
-def measure(t_s: np.ndarray, pos_m: np.ndarray, ref_t_s: np.ndarray, ref_m: np.ndarray,
-            mission: np.ndarray) -> Figures:
-    """Figures of one trace (relative NED positions at ``t_s``) against the reference rows
-    (``ref_t_s``, ``ref_m``, ``mission`` mask of the reference rows), held sample-and-hold."""
-    idx = np.clip(np.searchsorted(ref_t_s, t_s, side="right") - 1, 0, len(ref_t_s) - 1)
-    ref = ref_m[idx]
-    in_mission = mission[idx] & (t_s >= ref_t_s[0])
-    t, p, r = t_s[in_mission], pos_m[in_mission], ref[in_mission]
-    initial, final = r[0], r[-1]
-    # The rise is timed from its true 10 % crossing: the window reaches back before the step
-    # (a controller with preview starts early).
-    t_step = t[0]
-    lookback = (t_s >= t_step - PRE_STEP_WINDOW_S) & (t_s <= t[-1])
-    rise, over = [], []
+def measure(t_s: np.ndarray, pos_m: np.ndarray, log_t_s: np.ndarray, ref_m: np.ndarray,
+            waypoint_index: np.ndarray, mission: np.ndarray) -> Figures:
+    """Figures of one trace (relative NED positions at ``t_s``) against the flight log's
+    reference (rows at ``log_t_s``: ``ref_m``, ``waypoint_index``, ``mission`` mask), held
+    sample-and-hold.
+
+    Every mission segment whose reference steps by at least :data:`MIN_STEP_M` on an axis is
+    a step from the segment's start (the waypoint change, not the mission's start), measured
+    over the segment before it and its own (:func:`companion.evaluation.metrics.step_response`);
+    a reference that moves along a path has no step figures. The hold is the mission's last
+    :data:`HOLD_WINDOW_S`.
+    """
+    tm, rm, wm = log_t_s[mission], ref_m[mission], waypoint_index[mission]
+    segments = m.mission_segments(tm, rm, wm)
+    rise, lead, over = [], [], []
     for k in range(3):
-        rise.append(m.rise_time_s(t_s[lookback], pos_m[lookback, k], initial[k], final[k],
-                                  t_step_s=t_step))
-        over.append(m.overshoot(p[:, k], initial[k], final[k])[0] if final[k] != initial[k]
-                    else math.nan)
-    hold = t >= t[-1] - HOLD_WINDOW_S
-    err = np.linalg.norm(p - r, axis=1)
-    return Figures(tuple(rise), tuple(over), tuple(np.ptp(p[hold], axis=0)),
-                   float(np.sqrt(np.mean(err[hold] ** 2))), float(np.sqrt(np.mean(err ** 2))))
+        responses = []
+        for n, seg in enumerate(segments):
+            if not seg.is_step or abs(seg.final_ned_m[k] - seg.initial_ned_m[k]) < MIN_STEP_M:
+                continue
+            window = (t_s >= segments[max(n - 1, 0)].t_start_s) & (t_s <= seg.t_end_s)
+            responses.append(m.step_response(
+                t_s[window], pos_m[window, k], t_step_s=seg.t_start_s,
+                initial=seg.initial_ned_m[k], final=seg.final_ned_m[k]))
+        rise.append(m.worst([r.rise_time_s for r in responses]))
+        lead.append(m.worst([r.lead_s for r in responses]))
+        over.append(m.worst([r.overshoot_m for r in responses]))
+    idx = np.clip(np.searchsorted(tm, t_s, side="right") - 1, 0, len(tm) - 1)
+    in_mission = (t_s >= tm[0]) & (t_s <= tm[-1])
+    err = np.linalg.norm(pos_m - rm[idx], axis=1)
+    hold = in_mission & (t_s >= tm[-1] - HOLD_WINDOW_S)
+    return Figures(tuple(rise), tuple(lead), tuple(over), tuple(np.ptp(pos_m[hold], axis=0)),
+                   float(np.sqrt(np.mean(err[hold] ** 2))),
+                   float(np.sqrt(np.mean(err[in_mission] ** 2))))
 
 
 async def fly_measured(connect_url: str, mission_name: str, controller: str, out_dir: Path,
@@ -149,31 +163,47 @@ async def fly_measured(connect_url: str, mission_name: str, controller: str, out
               "flight_log": log_path.name}
     if not log_path.exists():          # refused or failed before the log opened
         return result
+    rows = np.array(truth.rows)
+    truth_path = out_dir / f"{name}-truth.csv"
+    if len(rows) > 10:
+        log = read_flight_log(log_path)
+        t = log["vehicle_time_s"]
+        est = np.column_stack([log["pos_n_m"], log["pos_e_m"], log["pos_d_m"]])
+        rows[:, 0] -= started_s
+        _, pos0 = truth_ned_m(rows, rows[0, 0])
+        shift = align_to(rows[:, 0], pos0, t, est - est[0], guess_s=t[0] - log["t_s"][0])
+        rows[:, 0] += shift
+        np.savetxt(truth_path, rows, delimiter=",",
+                   header="vehicle_time_s,lat_deg,lon_deg,alt_m", comments="", fmt="%.7f")
+        result["truth_time_shift_s"] = shift
+    else:                              # no truth: no stale file from an earlier flight either
+        truth_path.unlink(missing_ok=True)
+    result.update(measure_logs(log_path, truth_path))
+    return result
+
+
+def measure_logs(log_path: Path, truth_path: Path) -> dict[str, dict]:
+    """Figures of a flight from its logs: ``estimate`` from the flight log (PX4's estimate),
+    ``truth`` from the truth rows on vehicle time (if that file exists); positions relative
+    to the first logged row (where the vehicle armed)."""
     log = read_flight_log(log_path)
     t = log["vehicle_time_s"]
     est = np.column_stack([log["pos_n_m"], log["pos_e_m"], log["pos_d_m"]])
     ref = np.column_stack([log["ref_n_m"], log["ref_e_m"], log["ref_d_m"]])
     mission = log["phase"] == "mission"
-    armed_at = t[0]
     origin = est[0]
-    result["estimate"] = measure(t, est - origin, t, ref - origin, mission).__dict__
-    rows = np.array(truth.rows)
-    if len(rows) > 10:
-        rows[:, 0] -= started_s
-        _, pos0 = truth_ned_m(rows, rows[0, 0])
-        shift = align_to(rows[:, 0], pos0, t, est - origin, guess_s=t[0] - log["t_s"][0])
-        rows[:, 0] += shift
-        np.savetxt(out_dir / f"{name}-truth.csv", rows, delimiter=",",
-                   header="vehicle_time_s,lat_deg,lon_deg,alt_m", comments="", fmt="%.7f")
-        tt, pos = truth_ned_m(rows, armed_at)
-        result["truth"] = measure(tt, pos, t, ref - origin, mission).__dict__
-        result["truth_time_shift_s"] = shift
-    return result
+    reference = (t, ref - origin, log["waypoint_index"], mission)
+    out = {"estimate": measure(t, est - origin, *reference).__dict__}
+    if truth_path.exists():
+        rows = np.loadtxt(truth_path, delimiter=",", skiprows=1, ndmin=2)
+        tt, pos = truth_ned_m(rows, t[0])
+        out["truth"] = measure(tt, pos, *reference).__dict__
+    return out
 
 
 def table(results: list[dict]) -> str:
-    lines = ["| mission | controller | source | rise n/e/d (s) | overshoot n/e/d (cm) | "
-             "hold p2p n/e/d (cm) | hold RMS (cm) | mission RMS (cm) |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| mission | controller | source | rise n/e/d (s) | lead n/e/d (s) | overshoot n/e/d (cm) | "
+             "hold p2p n/e/d (cm) | hold RMS (cm) | mission RMS (cm) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         for source in ("estimate", "truth"):
             f = r.get(source)
@@ -182,7 +212,7 @@ def table(results: list[dict]) -> str:
             def fmt(values, scale=1.0, digits=2):
                 return " / ".join("–" if not math.isfinite(v) else f"{v * scale:.{digits}f}"
                                   for v in values)
-            lines.append(f"| {r['mission']} | {r['controller']} | {source} | {fmt(f['rise_s'])} | "
+            lines.append(f"| {r['mission']} | {r['controller']} | {source} | {fmt(f['rise_s'])} | {fmt(f['lead_s'])} | "
                          f"{fmt(f['overshoot_m'], 100, 1)} | {fmt(f['hold_p2p_m'], 100, 1)} | "
                          f"{100 * f['hold_rms_3d_m']:.1f} | {100 * f['mission_rms_3d_m']:.1f} |")
     return "\n".join(lines)
@@ -192,8 +222,9 @@ def median_table(results: list[dict]) -> str:
     """Per mission, controller and source: the median of each figure over the flights that
     landed (``landed/flown``), with the number of them that had it (a rise needs a 10 % and a
     90 % crossing)."""
-    lines = ["| mission | controller | source | landed/flown | rise n/e/d (s) | overshoot n/e/d (cm) | "
-             "hold p2p n/e/d (cm) | hold RMS (cm) |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| mission | controller | source | landed/flown | rise n/e/d (s) | lead n/e/d (s) | "
+             "overshoot n/e/d (cm) | hold p2p n/e/d (cm) | hold RMS (cm) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     keys = dict.fromkeys((r["mission"], r["controller"]) for r in results)
     for mission, controller in keys:
         group = [r for r in results if (r["mission"], r["controller"]) == (mission, controller)]
@@ -211,7 +242,7 @@ def median_table(results: list[dict]) -> str:
                     out.append("–" if ok.size == 0 else
                                f"{np.median(ok) * scale:.{digits}f}" + ("" if ok.size == len(figs) else f" ({ok.size})"))
                 return " / ".join(out)
-            lines.append(f"| {mission} | {controller} | {source} | {len(landed)}/{len(group)} | {med('rise_s')} | "
+            lines.append(f"| {mission} | {controller} | {source} | {len(landed)}/{len(group)} | {med('rise_s')} | {med('lead_s')} | "
                          f"{med('overshoot_m', 100, 1)} | {med('hold_p2p_m', 100, 1)} | "
                          f"{med('hold_rms_3d_m', 100, 1)} |")
     return "\n".join(lines)
@@ -230,9 +261,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=1,
                    help="fly every mission and controller this many times (interleaved) and add "
                         "a table of medians")
+    p.add_argument("--remeasure", type=Path, metavar="DIR",
+                   help="fly nothing: measure again the flights of an earlier --out folder (its "
+                        "px4-figures.json and logs) and rewrite its tables")
     args = p.parse_args(argv)
     if args.repeat < 1:
         p.error(f"--repeat: must be >= 1, got {args.repeat}")
+    if args.remeasure is not None:
+        try:
+            results = remeasure(args.remeasure)
+        except (OSError, ValueError, KeyError) as exc:
+            p.error(f"--remeasure {args.remeasure}: {exc}")
+        return write_tables(results, args.remeasure)
     from companion.flight.config import ConfigError, load_config
     try:
         config = load_config(args.config)
@@ -249,12 +289,30 @@ def main(argv: Sequence[str] | None = None) -> int:
                 results.append(asyncio.run(fly_measured(args.connect, mission_name, controller, out,
                                                         args.truth_port, args.vehicle, config, name)))
                 print(f"  {results[-1]['outcome']}", flush=True)
-    (out / "px4-figures.json").write_text(json.dumps(results, indent=1))
+    return write_tables(results, out)
+
+
+def remeasure(out_dir: Path) -> list[dict]:
+    """The flights listed in ``out_dir/px4-figures.json``, measured again from their logs."""
+    results = json.loads((out_dir / "px4-figures.json").read_text())
+    for r in results:
+        for source in ("estimate", "truth"):
+            r.pop(source, None)
+        if "flight_log" in r and (out_dir / r["flight_log"]).exists():
+            log_path = out_dir / r["flight_log"]
+            r.update(measure_logs(log_path, log_path.with_name(log_path.stem + "-truth.csv")))
+    return results
+
+
+def write_tables(results: list[dict], out_dir: Path) -> int:
+    """Write px4-figures.json and .md (with medians when a flight was repeated), print the
+    tables; exit status 0 if every flight landed."""
+    (out_dir / "px4-figures.json").write_text(json.dumps(results, indent=1))
     text = table(results)
-    if args.repeat > 1:
+    if len(results) > len({(r["mission"], r["controller"]) for r in results}):
         text += "\n\nMedians over the flights that landed (in brackets: how many had the figure, if not all):\n\n" \
             + median_table(results)
-    (out / "px4-figures.md").write_text(text + "\n")
+    (out_dir / "px4-figures.md").write_text(text + "\n")
     print(text)
     return 0 if all(r["outcome"] == "landed" for r in results) else 1
 

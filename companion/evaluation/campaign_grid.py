@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.evaluation.cases import CASES, CONTROLLERS, Case, FlightSpec, flies
+from companion.flight.mission import bundled_missions
 
 __all__ = ["GridError", "Airframe", "DEFAULT_AIRFRAME", "Grid", "grid_from_document",
            "with_overrides", "plan_campaign", "flight_identity", "flight_key", "file_refs",
@@ -71,7 +72,7 @@ _GRID_KEYS = {"controllers", "cases", "wind_levels", "airframes", "seeds"}
 _RUN_KEYS = {"speed_factor", "retries", "lockstep"}
 _AIRFRAME_KEYS = {"description", "params", "vehicle"}
 _CASE_KEYS = {"description", "scenario", "mission", "profile"}
-_BUNDLED_MISSIONS = ("paper", "square", "hover", "hover-20")
+_BUNDLED_MISSIONS = (*bundled_missions(), "hover-20")
 
 
 class GridError(ValueError):

@@ -182,23 +182,65 @@ async def fly_measured(connect_url: str, mission_name: str, controller: str, out
     return result
 
 
-def measure_logs(log_path: Path, truth_path: Path) -> dict[str, dict]:
-    """Figures of a flight from its logs: ``estimate`` from the flight log (PX4's estimate),
-    ``truth`` from the truth rows on vehicle time (if that file exists); positions relative
-    to the first logged row (where the vehicle armed)."""
+Reference = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""The flight log's (t_s, reference NED m relative to arming, waypoint_index, mission mask)."""
+
+
+def flight_traces(log_path: Path, truth_path: Path
+                  ) -> tuple[Reference, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """A flight's reference and its traces (t_s on vehicle time, NED m relative to where the
+    vehicle armed): ``estimate`` from the flight log (PX4's estimate), ``truth`` from the truth
+    rows if that file exists."""
     log = read_flight_log(log_path)
     t = log["vehicle_time_s"]
     est = np.column_stack([log["pos_n_m"], log["pos_e_m"], log["pos_d_m"]])
     ref = np.column_stack([log["ref_n_m"], log["ref_e_m"], log["ref_d_m"]])
-    mission = log["phase"] == "mission"
     origin = est[0]
-    reference = (t, ref - origin, log["waypoint_index"], mission)
-    out = {"estimate": measure(t, est - origin, *reference).__dict__}
+    traces = {"estimate": (t, est - origin)}
     if truth_path.exists():
         rows = np.loadtxt(truth_path, delimiter=",", skiprows=1, ndmin=2)
-        tt, pos = truth_ned_m(rows, t[0])
-        out["truth"] = measure(tt, pos, *reference).__dict__
-    return out
+        traces["truth"] = truth_ned_m(rows, t[0])
+    return (t, ref - origin, log["waypoint_index"], log["phase"] == "mission"), traces
+
+
+def measure_logs(log_path: Path, truth_path: Path) -> dict[str, dict]:
+    """Figures of a flight from its logs, per source (:func:`flight_traces`)."""
+    reference, traces = flight_traces(log_path, truth_path)
+    return {source: measure(t, pos, *reference).__dict__ for source, (t, pos) in traces.items()}
+
+
+def truth_path_of(log_path: Path) -> Path:
+    return log_path.with_name(log_path.stem + "-truth.csv")
+
+
+ENSEMBLE_DT_S = 0.01
+
+
+def mean_step_figures(log_paths: list[Path], source: str) -> Figures | None:
+    """Figures of the mean step response of flights of one mission with a single step: each
+    trace's offset from its own final reference, on a grid relative to its step time, averaged
+    (the estimator's and the wind's wander shrink as 1/sqrt(flights), the response does not).
+    None if a flight has no such step or no trace from ``source``. Only rise, lead and
+    overshoot mean anything for the mean trace."""
+    offsets, spans, nominal = [], [], None
+    for path in log_paths:
+        (t_log, ref, wp, mission), traces = flight_traces(path, truth_path_of(path))
+        steps = [sg for sg in m.mission_segments(t_log[mission], ref[mission], wp[mission])
+                 if sg.is_step and max(abs(a - b) for a, b in zip(sg.final_ned_m, sg.initial_ned_m))
+                 >= MIN_STEP_M]
+        if len(steps) != 1 or source not in traces:
+            return None
+        step = steps[0]
+        t, pos = traces[source]
+        offsets.append((t - step.t_start_s, pos - np.array(step.final_ned_m)))
+        spans.append((t_log[mission][0] - step.t_start_s, step.t_end_s - step.t_start_s))
+        nominal = nominal or step
+    grid = np.arange(max(s[0] for s in spans), min(s[1] for s in spans), ENSEMBLE_DT_S)
+    mean = np.mean([np.column_stack([np.interp(grid, t, d[:, k]) for k in range(3)])
+                    for t, d in offsets], axis=0) + np.array(nominal.final_ned_m)
+    after = grid >= 0.0
+    ref = np.where(after[:, None], np.array(nominal.final_ned_m), np.array(nominal.initial_ned_m))
+    return measure(grid, mean, grid, ref, after.astype(float), np.ones(grid.size, dtype=bool))
 
 
 def table(results: list[dict]) -> str:
@@ -209,11 +251,8 @@ def table(results: list[dict]) -> str:
             f = r.get(source)
             if f is None:
                 continue
-            def fmt(values, scale=1.0, digits=2):
-                return " / ".join("–" if not math.isfinite(v) else f"{v * scale:.{digits}f}"
-                                  for v in values)
-            lines.append(f"| {r['mission']} | {r['controller']} | {source} | {fmt(f['rise_s'])} | {fmt(f['lead_s'])} | "
-                         f"{fmt(f['overshoot_m'], 100, 1)} | {fmt(f['hold_p2p_m'], 100, 1)} | "
+            lines.append(f"| {r['mission']} | {r['controller']} | {source} | {_fmt(f['rise_s'])} | {_fmt(f['lead_s'])} | "
+                         f"{_fmt(f['overshoot_m'], 100, 1)} | {_fmt(f['hold_p2p_m'], 100, 1)} | "
                          f"{100 * f['hold_rms_3d_m']:.1f} | {100 * f['mission_rms_3d_m']:.1f} |")
     return "\n".join(lines)
 
@@ -246,6 +285,29 @@ def median_table(results: list[dict]) -> str:
                          f"{med('overshoot_m', 100, 1)} | {med('hold_p2p_m', 100, 1)} | "
                          f"{med('hold_rms_3d_m', 100, 1)} |")
     return "\n".join(lines)
+
+
+def mean_step_table(results: list[dict], out_dir: Path) -> str:
+    """Per mission, controller and source: the rise, lead and overshoot of the mean step
+    response of the flights that landed (:func:`mean_step_figures`); missions without a
+    single step are left out."""
+    lines = ["| mission | controller | source | flights | rise n/e/d (s) | lead n/e/d (s) | "
+             "overshoot n/e/d (cm) |", "|---|---|---|---|---|---|---|"]
+    for mission, controller in dict.fromkeys((r["mission"], r["controller"]) for r in results):
+        logs = [out_dir / r["flight_log"] for r in results
+                if (r["mission"], r["controller"]) == (mission, controller)
+                and r["outcome"] == "landed" and (out_dir / r.get("flight_log", "-")).is_file()]
+        for source in ("estimate", "truth"):
+            f = mean_step_figures(logs, source) if logs else None
+            if f is None:
+                continue
+            lines.append(f"| {mission} | {controller} | {source} | {len(logs)} | {_fmt(f.rise_s)} | "
+                         f"{_fmt(f.lead_s)} | {_fmt(f.overshoot_m, 100, 1)} |")
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
+def _fmt(values, scale: float = 1.0, digits: int = 2) -> str:
+    return " / ".join("–" if not math.isfinite(v) else f"{v * scale:.{digits}f}" for v in values)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -300,7 +362,7 @@ def remeasure(out_dir: Path) -> list[dict]:
             r.pop(source, None)
         if "flight_log" in r and (out_dir / r["flight_log"]).exists():
             log_path = out_dir / r["flight_log"]
-            r.update(measure_logs(log_path, log_path.with_name(log_path.stem + "-truth.csv")))
+            r.update(measure_logs(log_path, truth_path_of(log_path)))
     return results
 
 
@@ -312,6 +374,10 @@ def write_tables(results: list[dict], out_dir: Path) -> int:
     if len(results) > len({(r["mission"], r["controller"]) for r in results}):
         text += "\n\nMedians over the flights that landed (in brackets: how many had the figure, if not all):\n\n" \
             + median_table(results)
+        mean = mean_step_table(results, out_dir)
+        if mean:
+            text += "\n\nThe mean step response of the flights that landed (each flight's offset from " \
+                "its reference, aligned at its step and averaged):\n\n" + mean
     (out_dir / "px4-figures.md").write_text(text + "\n")
     print(text)
     return 0 if all(r["outcome"] == "landed" for r in results) else 1

@@ -96,7 +96,7 @@ class Mission:
         return f"waypoints[{i}]" if k is None else f"mission.items[{k}] ({self.waypoints[i].kind})"
 
 
-_BUNDLED = ("paper", "square", "hover")
+_BUNDLED = ("paper", "paper-settled", "square", "hover")
 
 
 def bundled_missions() -> list[str]:
@@ -106,7 +106,7 @@ def bundled_missions() -> list[str]:
 
 def load_mission(path: str | Path) -> Mission:
     """Load a mission from a `.toml` or QGroundControl `.plan` file, or a bundled name
-    (`paper`, `square`, `hover`). Raises `MissionError` naming the file and the problem."""
+    (`paper`, `paper-settled`, `square`, `hover`). Raises `MissionError` naming the file and the problem."""
     text_path = str(path)
     if text_path in _BUNDLED:
         ref = resources.files("companion") / "missions" / f"{text_path}.toml"

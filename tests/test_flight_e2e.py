@@ -32,6 +32,7 @@ def test_paper_mission_lands_on_target(tmp_path, scenario, controller, speed, bo
                                                  lockstep=speed == 0.0))
     assert summary.outcome == "landed", summary.events
     assert summary.mission_completed and summary.landed
+    assert not [e for e in summary.events if "limit cycle" in e]      # the MPC flew it all
     assert summary.stats.steps > 100 and summary.stats.solve_ms_p50 > 0.0
     flight = read_flight_log(summary.log_path)
     _assert_landed_on_target(read_truth(plant.log_path), flight, scenario, bound_m)
@@ -89,3 +90,27 @@ def _final_error(truth, flight) -> np.ndarray:
     target = takeoff_point(truth) + np.array([1.0, 1.0, -3.0])
     pos = np.column_stack([truth["pos_n_m"], truth["pos_e_m"], truth["pos_d_m"]])[window]
     return np.abs(pos.mean(axis=0) - target)
+
+
+def test_an_mpc_that_limit_cycles_hands_over_to_the_pid_and_lands(tmp_path):
+    """A vehicle whose attitude loop is 2.5x slower than the default model's (docs/control.md
+    1c): the MPC bangs between its tilt bounds, the supervisor sees it and the PID baseline
+    flies the rest of the mission: no setpoint near the bound over the last 2 s, and the hold
+    ends within 15 cm (the PID is still settling from the swing it took over)."""
+    from companion.evaluation.robustness import plant_args
+
+    summary, plant, _ = asyncio.run(fly_on_plant(tmp_path, controller="mpc", speed=0.0,
+                                                 lockstep=True, plant_args=plant_args(2.5, 0.0)))
+    assert summary.outcome == "landed", summary.events
+    handovers = [e for e in summary.events if "limit cycle" in e]
+    assert len(handovers) == 1 and "pid flies from here" in handovers[0], summary.events
+    flight = read_flight_log(summary.log_path)
+    mission = flight["phase"] == "mission"
+    status = flight["status"][mission]
+    first = int(np.flatnonzero(np.char.startswith(status.astype(str), "fallback: pid"))[0])
+    assert all(s.startswith("fallback: pid (limit cycle)") for s in status[first:])
+    t = flight["t_s"][mission]
+    hold = t >= t[-1] - 2.0
+    tilt = np.abs(np.column_stack([flight["u_roll_rad"], flight["u_pitch_rad"]])[mission][hold])
+    assert tilt.max() < 0.8 * np.radians(30.0)
+    _assert_landed_on_target(read_truth(plant.log_path), flight, "calm", 0.15)

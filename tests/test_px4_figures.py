@@ -119,3 +119,29 @@ def test_remeasure_of_a_folder_without_figures_says_so(tmp_path, capsys):
         px4_sitl.main(["--remeasure", str(tmp_path)])
     assert exc.value.code == 2
     assert "px4-figures.json" in capsys.readouterr().err
+
+
+def test_the_mean_step_response_averages_out_a_wander_that_fools_each_flight(tmp_path):
+    from companion.evaluation.logs import FLIGHT_LOG_COLUMNS, read_flight_log
+    from companion.evaluation.px4_sitl import mean_step_figures, measure_logs
+    from tests.test_logs_synthetic import T_MISSION_S, T_STEP_S, write_csv, write_flight_log
+
+    tau = 0.3
+    paths = []
+    for k, sign in enumerate((1.0, -1.0)):
+        path = write_flight_log(tmp_path / f"f{k}.csv", tau_s=tau)
+        rows = dict(read_flight_log(path).data)
+        t = rows["vehicle_time_s"]
+        # north drifts by +-15 cm through the hover before the step, back with the response
+        drift = np.where(t < T_STEP_S, np.clip((t - T_MISSION_S) / (T_STEP_S - T_MISSION_S), 0, 1),
+                         np.exp(-np.clip(t - T_STEP_S, 0, None) / tau))
+        rows["pos_n_m"] = rows["pos_n_m"] + sign * 0.15 * drift
+        paths.append(write_csv(path, FLIGHT_LOG_COLUMNS, rows, ["companion flight log"]))
+    singles = [measure_logs(p, tmp_path / "none.csv")["estimate"] for p in paths]
+    ideal = tau * math.log(9)
+    assert singles[0]["rise_s"][0] - ideal > 0.5       # timed from the drift's 10 % crossing
+    mean = mean_step_figures(paths, "estimate")
+    assert mean.rise_s[0] == pytest.approx(ideal, abs=0.02)
+    assert mean.rise_s[1] == pytest.approx(ideal, abs=0.02)          # east had no wander
+    assert mean.lead_s[0] == pytest.approx(-tau * math.log(1 / 0.9), abs=0.02)
+    assert mean_step_figures(paths, "truth") is None                  # no truth logs

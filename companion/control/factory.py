@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 from companion.control.baselines import LqrController, PidController
 from companion.control.interface import Controller
 from companion.control.mpc import MpcController
+from companion.control.supervisor import LimitCycleDetector, LimitCycleParams, SupervisedController
 from companion.control.tuning import Tuning
 
 CONTROLLER_NAMES = ("mpc", "mpc-offset-free", "lqr", "pid", "lqr-preview", "pid-preview")
@@ -26,3 +29,14 @@ def make_controller(name: str, tuning: Tuning) -> Controller:
     if name in ("pid", "pid-preview"):
         return PidController(tuning, preview=name.endswith("-preview"))
     raise ValueError(f"unknown controller {name!r} (expected one of {', '.join(CONTROLLER_NAMES)})")
+
+
+def supervised(controller: Controller, name: str, tuning: Tuning, window_s: float) -> Controller:
+    """An MPC (``"mpc"``, ``"mpc-offset-free"``) that hands over to the PID baseline once its
+    roll/pitch limit-cycle over ``window_s`` (companion.control.supervisor); any other
+    controller, or ``window_s`` = 0, as it is."""
+    if not name.startswith("mpc") or window_s == 0.0:
+        return controller
+    detector = LimitCycleDetector(LimitCycleParams(window_s=window_s),
+                                  math.radians(tuning.tilt_abs_max_deg), tuning.control_dt_s)
+    return SupervisedController(controller, PidController(tuning), detector, "pid")

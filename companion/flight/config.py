@@ -92,6 +92,9 @@ class SafetyConfig:
     yielded_timeout_s: float = 120.0
     """After yielding to another client (or a failsafe), watch this long (flight clock s) for
     the vehicle to land and disarm; then end the flight, leaving it to whoever flies it."""
+    limit_cycle_window_s: float = 4.0
+    """An MPC whose roll/pitch bang between their bounds over this long (companion.control.
+    supervisor) hands the rest of the flight to the PID baseline, s; 0 = never."""
 
 
 @dataclass(frozen=True)
@@ -274,6 +277,7 @@ def _check(c: AppConfig, source: str) -> None:
     for key, value in {"flight.start_settle_s": c.flight.start_settle_s,
                        "link.velocity_bias_time_constant_s": c.link.velocity_bias_time_constant_s,
                        "safety.hold_before_land_s": c.safety.hold_before_land_s,
+                       "safety.limit_cycle_window_s": c.safety.limit_cycle_window_s,
                        "flight.offboard_warmup_s": c.flight.offboard_warmup_s}.items():
         if not 0.0 <= value <= MAXIMA["s"]:
             raise fail(key, f"must be within 0..{MAXIMA['s']:g} s, got {value:g}")

@@ -38,7 +38,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from companion.control.factory import make_controller
+from companion.control.factory import make_controller, supervised
 from companion.control.interface import reference_row_count
 from companion.control.setpoint import attitude_setpoint
 from companion.control.tuning import Tuning
@@ -214,6 +214,7 @@ class _Flight:
         self.interrupt = interrupt if interrupt is not None else asyncio.Event()
         self.tuning = options.tuning
         self.controller: Any = None
+        self.handover_reported: str | None = None
         self.solver = ThreadPoolExecutor(max_workers=1, thread_name_prefix="controller")
         self.events: list[str] = []
         self.machine: StageMachine | None = None
@@ -316,6 +317,8 @@ class _Flight:
             if self.o.controller != PX4_POSITION:
                 self.controller = await self.loop.run_in_executor(
                     self.solver, make_controller, self.o.controller, self.tuning)
+                self.controller = supervised(self.controller, self.o.controller, self.tuning,
+                                             self.cfg.safety.limit_cycle_window_s)
         except ValueError as e:    # TuningError is a ValueError
             raise FlightAborted(f"refused: controller {self.o.controller}: {e}") from None
         await self.link.wait_for_telemetry(self.cfg.flight.preflight_timeout_s)
@@ -406,6 +409,7 @@ class _Flight:
                     return
                 u = out.u
                 status = out.status
+                self._report_handover()
                 self.record.fallbacks += int(out.fallback)
                 if out.disturbance_mps2 is not None:
                     self.disturbance = out.disturbance_mps2
@@ -427,6 +431,13 @@ class _Flight:
         self.write_row(t, state, ref, yaw, wp, u, sp, out, solve_ms, age_ms, missed, period_ms,
                        sent, status)
         self.actions.execute(machine.advance(self.actions.observe(t, state)))
+
+    def _report_handover(self) -> None:
+        """An event the first step the supervised MPC's fallback flies."""
+        handover = getattr(self.controller, "handover", None)
+        if handover is not None and handover != self.handover_reported:
+            self.event(handover)
+        self.handover_reported = handover
 
     def _reset_controller(self) -> None:
         """OFFBOARD engaged: controller, disturbance estimate and state feed start anew."""

@@ -26,3 +26,22 @@ def test_bad_arguments_are_refused_before_anything_flies(capsys):
     assert main(["--slowdown", "fast"]) == 2
     assert main(["--slowdown", "100"]) == 2
     assert "slowdown" in capsys.readouterr().err
+
+
+def test_the_handover_to_the_pid_is_read_from_the_log_and_shown(tmp_path):
+    import numpy as np
+    from companion.evaluation.logs import FLIGHT_LOG_COLUMNS, read_flight_log
+    from companion.evaluation.robustness import hold_figures
+    from tests.test_logs_synthetic import T_MISSION_S, write_csv, write_flight_log
+
+    path = write_flight_log(tmp_path / "f.csv")
+    rows = dict(read_flight_log(path).data)
+    t = rows["vehicle_time_s"]
+    rows["status"] = np.where(t >= T_MISSION_S + 6.5, "fallback: pid (limit cycle)", "optimal")
+    write_csv(path, FLIGHT_LOG_COLUMNS, rows, ["companion flight log"])
+    figures = hold_figures(path, 30.0)
+    assert abs(figures["handover_s"] - 6.5) < 0.05 + 1e-9       # one 0.05 s log row
+    assert np.isnan(hold_figures(write_flight_log(tmp_path / "g.csv"), 30.0)["handover_s"])
+    row = table([{"slowdown": 2.5, "delay_ms": 0.0, "identify_error": "refused: x",
+                  "with_default": {"outcome": "landed", **figures}}]).splitlines()[-1]
+    assert "| landed, PID from 6.5 s |" in row

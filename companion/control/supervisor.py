@@ -21,6 +21,10 @@ import numpy as np
 from companion.control.interface import ControlOutput, Controller
 
 
+HANDOVER_SUFFIX = "(limit cycle)"
+"""How the status of every step the fallback flies ends: ``fallback: pid (limit cycle)``."""
+
+
 @dataclass(frozen=True)
 class LimitCycleParams:
     window_s: float = 4.0
@@ -101,6 +105,6 @@ class SupervisedController:
                              f"{self.fallback_name} flies from here")
             self.fallback.reset()
         out = self.fallback.step(x, reference, u_prev)
-        return ControlOutput(u=out.u, status=f"fallback: {self.fallback_name} (limit cycle)",
+        return ControlOutput(u=out.u, status=f"fallback: {self.fallback_name} {HANDOVER_SUFFIX}",
                              fallback=True, iterations=out.iterations,
                              disturbance_mps2=out.disturbance_mps2)

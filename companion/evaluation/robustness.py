@@ -23,6 +23,7 @@ from typing import Sequence
 import numpy as np
 
 from companion.control.identification import load_vehicle_model, with_vehicle
+from companion.control.supervisor import HANDOVER_SUFFIX
 from companion.control.tuning import Tuning, load_tuning
 from companion.evaluation.logs import read_flight_log
 from companion.flight.config import AppConfig
@@ -47,17 +48,21 @@ def plant_args(slowdown: float, delay_ms: float) -> list[str]:
 
 def hold_figures(log_path: Path, tilt_limit_deg: float) -> dict:
     """Peak-to-peak (m, per axis) and the share of roll/pitch setpoints at the bound over the
-    last HOLD_WINDOW_S of the mission, from the flight log."""
+    last HOLD_WINDOW_S of the mission, and when (s after the mission's start) the supervisor
+    handed a limit-cycling MPC over to the PID (NaN if it did not), from the flight log."""
     log = read_flight_log(log_path)
     t, mission = log["t_s"], log["phase"] == "mission"
     if not mission.any():
-        return {"hold_p2p_m": [math.nan] * 3, "at_bound": math.nan, "max_tilt_sp_deg": math.nan}
+        return {"hold_p2p_m": [math.nan] * 3, "at_bound": math.nan, "max_tilt_sp_deg": math.nan,
+                "handover_s": math.nan}
     w = mission & (t >= t[mission][-1] - HOLD_WINDOW_S)
     pos = np.column_stack([log["pos_n_m"], log["pos_e_m"], log["pos_d_m"]])[w]
     sp = np.abs(np.column_stack([log["sp_roll_deg"], log["sp_pitch_deg"]]))
+    handed = np.flatnonzero(np.char.endswith(log["status"].astype(str), HANDOVER_SUFFIX))
     return {"hold_p2p_m": np.ptp(pos, axis=0).tolist(),
             "at_bound": float(np.mean(np.any(sp[w] >= tilt_limit_deg - AT_BOUND_DEG, axis=1))),
-            "max_tilt_sp_deg": float(np.nanmax(sp[mission]))}
+            "max_tilt_sp_deg": float(np.nanmax(sp[mission])),
+            "handover_s": float(t[handed[0]] - t[mission][0]) if handed.size else math.nan}
 
 
 async def _fly(args: list[str], tuning: Tuning, log_path: Path) -> dict:
@@ -100,7 +105,9 @@ def table(rows: list[dict]) -> str:
         if f is None:
             return "– | – | –"
         p2p = " / ".join(f"{100 * v:.1f}" for v in f["hold_p2p_m"])
-        return f"{f['outcome']} | {p2p} | {100 * f['at_bound']:.0f} % (max {f['max_tilt_sp_deg']:.0f}°)"
+        handover = f.get("handover_s", math.nan)
+        outcome = f["outcome"] + ("" if math.isnan(handover) else f", PID from {handover:.1f} s")
+        return f"{outcome} | {p2p} | {100 * f['at_bound']:.0f} % (max {f['max_tilt_sp_deg']:.0f}°)"
     lines = ["| attitude loop | extra delay | identified L / tau (s) | identified model: outcome | "
              "hold p2p n/e/d (cm) | sp at bound | default model: outcome | hold p2p n/e/d (cm) "
              "| sp at bound |", "|---|---|---|---|---|---|---|---|---|"]

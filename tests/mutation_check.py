@@ -167,6 +167,20 @@ MUTATIONS: tuple[Mutation, ...] = (
         "companion/control/velocity_bias.py",
         (("        return v - self.bias_mps\n", "        return v + self.bias_mps\n"),),
         ("tests/test_velocity_bias.py", "tests/test_state_feed.py")),
+    Mutation(
+        "px4-step-from-mission-start",
+        "companion px4 times each step from the mission's start instead of the waypoint change",
+        "companion/evaluation/px4_sitl.py",
+        (("t_s[window], pos_m[window, k], t_step_s=seg.t_start_s,",
+          "t_s[window], pos_m[window, k], t_step_s=tm[0],"),),
+        ("tests/test_px4_figures.py",)),
+    Mutation(
+        "limit-cycle-reversals",
+        "the supervisor counts repeats of the saturated sign instead of its reversals",
+        "companion/control/supervisor.py",
+        (("    return sum(1 for a, b in zip(nonzero, nonzero[1:]) if a != b)",
+          "    return sum(1 for a, b in zip(nonzero, nonzero[1:]) if a == b)"),),
+        ("tests/test_supervisor.py",)),
 )
 
 _GUARD_PLUGIN = textwrap.dedent('''

@@ -1,6 +1,6 @@
 """The vehicle's velocity estimate held to its own position estimate.
 
-PX4 SITL (SIH) was measured reporting LOCAL_POSITION_NED velocities 0.1-0.4 m/s off the rate of
+PX4 SITL (SIH) was measured reporting LOCAL_POSITION_NED velocities 0.1-0.65 m/s off the rate of
 change of its own position for seconds at a time, while that position followed the ground truth
 (docs/flying-px4.md). A controller that trusts such a velocity settles where the bias and the
 position error balance. This filter estimates the slow part of the disagreement,
@@ -28,8 +28,9 @@ class VelocityBiasParams:
     """T: how slowly the bias may change, s (vehicle time). 0 = no correction."""
     reset_mps: float = 1.5
     """A residual beyond this on an axis is an estimator reset, not a bias, m/s."""
-    bias_max_mps: float = 0.5
-    """Largest bias removed per axis, m/s."""
+    bias_max_mps: float = 1.0
+    """Largest bias removed per axis, m/s (PX4 SITL's east velocity was measured 0.5-0.65 m/s
+    off its position's rate in a hover, docs/flying-px4.md)."""
 
 
 class VelocityBiasFilter:

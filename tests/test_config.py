@@ -29,6 +29,9 @@ def test_cli_overrides():
                        connect_url="udpin://127.0.0.1:15000", clock="wall", abort_action="land")
     assert c.controller == "lqr" and c.tuning.horizon_steps == 12
     assert c.tuning.control_dt_s == pytest.approx(0.01)
+    # the default 20 ms budget would let a solve run twice the 10 ms period: capped at 40 %
+    assert c.tuning.time_budget_s == pytest.approx(0.004)
+    assert with_overrides(load_config(), rate_hz=10.0).tuning.time_budget_s == pytest.approx(0.02)
     assert c.link.connect_url.endswith(":15000") and c.flight.clock == "wall"
     assert c.safety.abort_action == "land"
     with pytest.raises(ConfigError, match="--rate-hz"):

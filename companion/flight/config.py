@@ -307,11 +307,17 @@ def network_url_problem(url: str) -> str | None:
     return None
 
 
+RATE_BUDGET_SHARE = 0.4
+"""``--rate-hz`` caps the solver's wall-time budget at this share of the new period (the default
+profile's 20 ms is 40 % of its 50 ms)."""
+
+
 def with_overrides(config: AppConfig, *, controller: str | None = None,
                    horizon_steps: int | None = None, rate_hz: float | None = None,
                    connect_url: str | None = None, clock: str | None = None,
                    abort_action: str | None = None) -> AppConfig:
-    """The config with the few fields the CLI can override (None = keep)."""
+    """The config with the few fields the CLI can override (None = keep); ``rate_hz`` also caps
+    the solver's budget at :data:`RATE_BUDGET_SHARE` of the period."""
     if controller is not None and controller not in CONTROLLER_NAMES:
         raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLER_NAMES)}, "
                           f"got {controller!r}")
@@ -322,6 +328,9 @@ def with_overrides(config: AppConfig, *, controller: str | None = None,
         if not rate_hz > 0.0:
             raise ConfigError(f"--rate-hz: must be > 0, got {rate_hz:g}")
         tables.setdefault("model", {})["control_dt_s"] = 1.0 / rate_hz
+        # a solve allowed to run past the period is a missed deadline, not a fallback
+        budget = min(config.tuning.time_budget_s, RATE_BUDGET_SHARE / rate_hz)
+        tables.setdefault("solver", {})["time_budget_s"] = budget
     try:
         tuning = tuning_from_dict(tables, config.tuning) if tables else config.tuning
     except TuningError as e:

@@ -65,3 +65,30 @@ def test_bad_arguments():
         linear_model(1.0, -0.1)
     with pytest.raises(ValueError, match="discretisation"):
         linear_model(1.0, 0.1, "rk4")
+
+
+def test_the_latency_predictor_replays_the_inputs_in_flight_oldest_first():
+    from companion.control.model import LatencyPredictor, linear_model, step
+    mass, dt = 1.0, 0.05
+    x0 = np.array([0.3, -0.2, -2.0, 0.5, -0.1, 0.2])
+    a, b, c = np.array([0.1, -0.2, 1.0]), np.array([-0.3, 0.05, -2.0]), np.array([0.2, 0.2, 0.5])
+    # L = 0.12 s over 0.05 s periods: three inputs in flight, the oldest for the 0.02 s left
+    pred = LatencyPredictor(mass, 0.12, dt)
+    assert pred.count == 3
+    first_call = pred.predict(x0, a)                     # before any history: a held
+    np.testing.assert_allclose(first_call, step(linear_model(mass, 0.12, "zoh"), x0, a), atol=1e-12)
+    pred.predict(x0, b)
+    got = pred.predict(x0, c)                            # in flight now: a, b, c
+    want = step(linear_model(mass, dt, "zoh"),
+                step(linear_model(mass, dt, "zoh"), step(linear_model(mass, 0.02, "zoh"), x0, a), b), c)
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    # a latency of whole periods: every input for a full period; none: the state as it is
+    whole = LatencyPredictor(mass, 0.1, dt)
+    assert whole.count == 2
+    whole.predict(x0, a)
+    np.testing.assert_allclose(whole.predict(x0, b),
+                               step(linear_model(mass, dt, "zoh"), step(linear_model(mass, dt, "zoh"), x0, a), b),
+                               atol=1e-12)
+    np.testing.assert_array_equal(LatencyPredictor(mass, 0.0, dt).predict(x0, a), x0)
+    pred.reset()
+    np.testing.assert_allclose(pred.predict(x0, c), step(linear_model(mass, 0.12, "zoh"), x0, c), atol=1e-12)

@@ -216,17 +216,23 @@ def test_velocity_bound_is_met_when_feasible_with_the_scaled_slacks(name, eps_re
 
 
 def test_warm_started_solution_equals_a_cold_start():
-    """After a saturated transient, the warm-started step and a fresh controller agree."""
+    """After a saturated transient, the warm-started step and a fresh controller agree (the
+    fresh one is told the input still in flight over the latency by one step before)."""
     t = dataclasses.replace(SIX_STATE, osqp_eps_abs=1e-6, osqp_eps_rel=1e-6, osqp_max_iter=100000, time_budget_s=5.0)
     warm = MpcController(t)
     plant = linear_model(t.mass_kg, t.control_dt_s, "zoh")
     goal = np.array([1.0, 1.0, -1.0, 0, 0, 0])
     x, u = np.zeros(6), np.zeros(3)
+    history = []
     for _ in range(6):
+        history.append((x, u))
         u = warm.step(x, goal, u).u
         x = plant.a @ x + plant.b @ u
     ours = warm.step(x, goal, u)
-    cold = MpcController(t).step(x, goal, u)
+    fresh = MpcController(t)
+    x_before, u_before = history[-1]      # 0.06 s of latency over 0.05 s periods: two in flight
+    fresh.step(x_before, goal, u_before)
+    cold = fresh.step(x, goal, u)
     assert ours.status == cold.status == "optimal"
     np.testing.assert_allclose(ours.u, cold.u, atol=2e-3)
     np.testing.assert_allclose(ours.predicted_x, cold.predicted_x, atol=5e-3)

@@ -15,7 +15,7 @@ import numpy as np
 
 from companion.control.interface import ControlOutput, check_step_inputs, clip_input, rows_at
 from companion.control.invariant import lqr
-from companion.control.model import GRAVITY_MPS2, latency_predictor, linear_model, predict_over_latency
+from companion.control.model import GRAVITY_MPS2, LatencyPredictor, linear_model
 from companion.control.tuning import Tuning, TuningError, field_path
 
 
@@ -32,7 +32,7 @@ class LqrController:
     def __init__(self, tuning: Tuning, *, preview: bool = False) -> None:
         self.tuning = tuning
         self.preview = preview
-        self._latency = latency_predictor(tuning.mass_kg, tuning.latency_s)
+        self._latency = LatencyPredictor(tuning.mass_kg, tuning.latency_s, tuning.control_dt_s)
         model = linear_model(tuning.mass_kg, tuning.control_dt_s, tuning.discretisation)
         try:
             design = lqr(model.a, model.b, tuning.q, tuning.r)
@@ -42,13 +42,14 @@ class LqrController:
         self._ff = PreviewFeedForward(model.a, model.b, tuning.q, tuning.r, design.p, design.a_cl)
 
     def reset(self) -> None:
-        """Stateless."""
+        """Forget the inputs in flight."""
+        self._latency.reset()
 
     def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
         """``u = sat(-K (x_pred - r_0))``, or with preview ``sat(-K x_pred + F(r_1, r_2, ...))``;
         ``x_pred`` = ``x`` carried over ``tuning.latency_s``."""
         x, reference, u_prev = check_step_inputs(x, reference, u_prev)
-        x = predict_over_latency(self._latency, x, u_prev)
+        x = self._latency.predict(x, u_prev)
         t = self.tuning
         if not self.preview:   # the reference where the predicted state is: latency_s ahead
             row = rows_at(reference, t.ts_s, np.array([t.latency_s]))[0]

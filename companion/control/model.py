@@ -14,6 +14,9 @@ The paper's axes are z-up with the opposite roll sign; these are the same physic
 
 from __future__ import annotations
 
+import math
+from collections import deque
+
 from dataclasses import dataclass
 from typing import Literal
 
@@ -132,13 +135,37 @@ def step(model: LinearModel, x: np.ndarray, u: np.ndarray, d_mps2: np.ndarray | 
     return x_next
 
 
-def latency_predictor(mass_kg: float, latency_s: float) -> LinearModel | None:
-    """The exact model over ``latency_s`` that carries a measured state to the time the next
-    setpoint takes effect, or None when there is no latency to bridge."""
-    return linear_model(mass_kg, latency_s, "zoh") if latency_s > 0.0 else None
+class LatencyPredictor:
+    """Carries a measured state over the latency ``L`` to when the next setpoint takes effect,
+    through the inputs already sent that act in between: one per control period ``dt``, the
+    last ``m = ceil(L / dt)`` of them, oldest first (the oldest for the ``L - (m - 1) dt`` left
+    of its period). Call :meth:`predict` once per control step."""
 
+    def __init__(self, mass_kg: float, latency_s: float, dt_s: float) -> None:
+        self.count = math.ceil(latency_s / dt_s - 1e-9) if latency_s > 0.0 else 0
+        """m: the inputs in flight."""
+        if self.count:
+            self._first = linear_model(mass_kg, latency_s - (self.count - 1) * dt_s, "zoh")
+            self._period = linear_model(mass_kg, dt_s, "zoh")
+        self._inputs: deque[np.ndarray] = deque(maxlen=max(self.count, 1))
 
-def predict_over_latency(predictor: LinearModel | None, x: np.ndarray, u_applied: np.ndarray,
-                         d_mps2: np.ndarray | None = None) -> np.ndarray:
-    """``x`` carried over the latency with the input still applied (and the disturbance)."""
-    return x if predictor is None else step(predictor, x, u_applied, d_mps2)
+    def reset(self) -> None:
+        """Forget the inputs in flight."""
+        self._inputs.clear()
+
+    def predict(self, x: np.ndarray, u_acting: np.ndarray, d_mps2: np.ndarray | None = None
+                ) -> np.ndarray:
+        """``x`` (6,) carried over the latency; ``u_acting`` (3,) is the input of the period
+        that ends when the next setpoint takes effect (the last one sent), the earlier ones
+        those of the previous calls (before the first call: ``u_acting`` held)."""
+        if not self.count:
+            return np.asarray(x, float)
+        u = np.asarray(u_acting, float).copy()
+        while len(self._inputs) < self.count - 1:
+            self._inputs.append(u)
+        self._inputs.append(u)
+        inputs = iter(self._inputs)
+        x = step(self._first, x, next(inputs), d_mps2)
+        for u_k in inputs:
+            x = step(self._period, x, u_k, d_mps2)
+        return x

@@ -38,8 +38,7 @@ from companion.control.interface import (ControlOutput, check_step_inputs, first
 from companion.control.invariant import (Polytope, cached_maximal_invariant_set, closed_loop_constraints, lqr,
                                  lqr_cost_to_go, InvariantSetError)
 from companion.control.model import (INPUT_SIZE as NU, STATE_SIZE as NX6, attitude_lag,
-                                     attitude_model, latency_predictor, linear_model,
-                                     predict_over_latency)
+                                     attitude_model, LatencyPredictor, linear_model)
 from companion.control.observer import DisturbanceObserver, TargetCalculator
 from companion.control.tuning import Tuning, TuningError, field_path
 
@@ -99,7 +98,7 @@ class MpcController:
         self._q_full = np.block([[tuning.q, np.zeros((NX6, extra))],
                                  [np.zeros((extra, NX6)), np.zeros((extra, extra))]])
         self._x_max = np.concatenate([tuning.x_max, np.full(extra, tuning.u_max[0])])
-        self._latency = latency_predictor(tuning.mass_kg, tuning.latency_s)
+        self._latency = LatencyPredictor(tuning.mass_kg, tuning.latency_s, tuning.control_dt_s)
         try:
             self.lqr = lqr(self.model.a, self.model.b, self._q_full, tuning.r)
             self.terminal_cost = lqr_cost_to_go(self.lqr, self._q_full, tuning.r, tuning.s)
@@ -321,7 +320,8 @@ class MpcController:
 
     # -- public API ----------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the observer estimate and the warm start."""
+        """Forget the observer estimate, the inputs in flight and the warm start."""
+        self._latency.reset()
         if self._observer is not None:
             self._observer.reset()
         self._attitude = np.zeros(2)
@@ -363,7 +363,7 @@ class MpcController:
             x_s, u_s = self._targets.targets(rows, d)
         else:
             x_s, u_s = rows, self._no_targets
-        x = predict_over_latency(self._latency, x, acting, d)
+        x = self._latency.predict(x, acting, d)
         x_pos = x
         if self.with_attitude:
             x = np.concatenate([x, self._attitude])

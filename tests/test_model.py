@@ -67,7 +67,7 @@ def test_bad_arguments():
         linear_model(1.0, 0.1, "rk4")
 
 
-def test_the_latency_predictor_replays_the_inputs_in_flight_oldest_first():
+def test_the_latency_predictor_replays_the_attitude_in_flight_oldest_first():
     from companion.control.model import LatencyPredictor, linear_model, step
     mass, dt = 1.0, 0.05
     x0 = np.array([0.3, -0.2, -2.0, 0.5, -0.1, 0.2])
@@ -79,15 +79,18 @@ def test_the_latency_predictor_replays_the_inputs_in_flight_oldest_first():
     np.testing.assert_allclose(first_call, step(linear_model(mass, 0.12, "zoh"), x0, a), atol=1e-12)
     pred.predict(x0, b)
     got = pred.predict(x0, c)                            # in flight now: a, b, c
+    # roll and pitch of a, b, c in turn; the thrust the last one sent (c's) throughout
+    a_, b_ = np.r_[a[:2], c[2]], np.r_[b[:2], c[2]]
     want = step(linear_model(mass, dt, "zoh"),
-                step(linear_model(mass, dt, "zoh"), step(linear_model(mass, 0.02, "zoh"), x0, a), b), c)
+                step(linear_model(mass, dt, "zoh"), step(linear_model(mass, 0.02, "zoh"), x0, a_), b_), c)
     np.testing.assert_allclose(got, want, atol=1e-12)
     # a latency of whole periods: every input for a full period; none: the state as it is
     whole = LatencyPredictor(mass, 0.1, dt)
     assert whole.count == 2
     whole.predict(x0, a)
     np.testing.assert_allclose(whole.predict(x0, b),
-                               step(linear_model(mass, dt, "zoh"), step(linear_model(mass, dt, "zoh"), x0, a), b),
+                               step(linear_model(mass, dt, "zoh"),
+                                    step(linear_model(mass, dt, "zoh"), x0, np.r_[a[:2], b[2]]), b),
                                atol=1e-12)
     np.testing.assert_array_equal(LatencyPredictor(mass, 0.0, dt).predict(x0, a), x0)
     pred.reset()

@@ -137,9 +137,11 @@ def step(model: LinearModel, x: np.ndarray, u: np.ndarray, d_mps2: np.ndarray | 
 
 class LatencyPredictor:
     """Carries a measured state over the latency ``L`` to when the next setpoint takes effect,
-    through the inputs already sent that act in between: one per control period ``dt``, the
-    last ``m = ceil(L / dt)`` of them, oldest first (the oldest for the ``L - (m - 1) dt`` left
-    of its period). Call :meth:`predict` once per control step."""
+    through the roll and pitch already sent that act in between: one per control period
+    ``dt``, the last ``m = ceil(L / dt)`` of them, oldest first (the oldest for the
+    ``L - (m - 1) dt`` left of its period). ``L`` is the attitude's delay (it holds the
+    attitude loop's own lag, which the thrust does not have), so the thrust is carried as the
+    last one sent over the whole of it. Call :meth:`predict` once per control step."""
 
     def __init__(self, mass_kg: float, latency_s: float, dt_s: float) -> None:
         self.count = math.ceil(latency_s / dt_s - 1e-9) if latency_s > 0.0 else 0
@@ -156,8 +158,8 @@ class LatencyPredictor:
     def predict(self, x: np.ndarray, u_acting: np.ndarray, d_mps2: np.ndarray | None = None
                 ) -> np.ndarray:
         """``x`` (6,) carried over the latency; ``u_acting`` (3,) is the input of the period
-        that ends when the next setpoint takes effect (the last one sent), the earlier ones
-        those of the previous calls (before the first call: ``u_acting`` held)."""
+        that ends when the next setpoint takes effect (the last one sent), the earlier roll and
+        pitch those of the previous calls (before the first call: ``u_acting`` held)."""
         if not self.count:
             return np.asarray(x, float)
         u = np.asarray(u_acting, float).copy()
@@ -165,7 +167,12 @@ class LatencyPredictor:
             self._inputs.append(u)
         self._inputs.append(u)
         inputs = iter(self._inputs)
-        x = step(self._first, x, next(inputs), d_mps2)
+        x = step(self._first, x, _with_thrust(next(inputs), u), d_mps2)
         for u_k in inputs:
-            x = step(self._period, x, u_k, d_mps2)
+            x = step(self._period, x, _with_thrust(u_k, u), d_mps2)
         return x
+
+
+def _with_thrust(u_attitude: np.ndarray, u_thrust: np.ndarray) -> np.ndarray:
+    """Roll and pitch of the first, dc of the second."""
+    return np.array([u_attitude[0], u_attitude[1], u_thrust[2]])

@@ -181,6 +181,12 @@ MUTATIONS: tuple[Mutation, ...] = (
         (("    return sum(1 for a, b in zip(nonzero, nonzero[1:]) if a != b)",
           "    return sum(1 for a, b in zip(nonzero, nonzero[1:]) if a == b)"),),
         ("tests/test_supervisor.py",)),
+    Mutation(
+        "latency-inputs-newest-first",
+        "the inputs in flight replayed over the latency newest first",
+        MODEL,
+        (("        inputs = iter(self._inputs)\n", "        inputs = iter(reversed(self._inputs))\n"),),
+        ("tests/test_model.py", "tests/test_latency.py")),
 )
 
 _GUARD_PLUGIN = textwrap.dedent('''

@@ -50,13 +50,15 @@ def test_ground_station_mode_switch_makes_the_companion_yield(tmp_path):
 
 
 def test_a_vehicle_failsafe_is_reported_as_a_failsafe(tmp_path):
-    # COM_OF_LOSS_T of 20 ms: the gaps between setpoints (50 ms at 20 Hz) start PX4's
-    # offboard-loss failsafe, POSCTL without RC: the plant's HEARTBEAT says CRITICAL.
+    # COM_OF_LOSS_T of 0 s: PX4's first 10 Hz failsafe check finds the last setpoint stale and
+    # starts the offboard-loss failsafe, POSCTL without RC: the plant's HEARTBEAT says CRITICAL.
+    # (At 20 ms it depended on the phase of the 50 ms setpoint grid against the 100 ms check
+    # grid: a flight whose setpoints all came within 20 ms before a check never lost offboard.)
     async def side(plant, ui):
         await ui.when(lambda s: s.phase == "mission" and s.mission_t_s > 1.0)
         gcs = GroundStation(plant.gcs_port)
         try:
-            await asyncio.to_thread(gcs.set_param_float, "COM_OF_LOSS_T", 0.02)
+            await asyncio.to_thread(gcs.set_param_float, "COM_OF_LOSS_T", 0.0)
         finally:
             gcs.close()
 

@@ -164,7 +164,7 @@ async def fly_measured(connect_url: str, mission_name: str, controller: str, out
     if not log_path.exists():          # refused or failed before the log opened
         return result
     rows = np.array(truth.rows)
-    truth_path = out_dir / f"{name}-truth.csv"
+    truth_path = truth_path_of(log_path)
     if len(rows) > 10:
         log = read_flight_log(log_path)
         t = log["vehicle_time_s"]
@@ -210,6 +210,7 @@ def measure_logs(log_path: Path, truth_path: Path) -> dict[str, dict]:
 
 
 def truth_path_of(log_path: Path) -> Path:
+    """Where `companion px4` keeps the truth rows of the flight logged at ``log_path``."""
     return log_path.with_name(log_path.stem + "-truth.csv")
 
 

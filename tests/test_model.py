@@ -95,3 +95,26 @@ def test_the_latency_predictor_replays_the_attitude_in_flight_oldest_first():
     np.testing.assert_array_equal(LatencyPredictor(mass, 0.0, dt).predict(x0, a), x0)
     pred.reset()
     np.testing.assert_allclose(pred.predict(x0, c), step(linear_model(mass, 0.12, "zoh"), x0, c), atol=1e-12)
+
+
+def test_the_latency_predictor_replays_the_thrust_over_its_own_delay():
+    from companion.control.model import LatencyPredictor, linear_model, step
+    mass, dt = 1.0, 0.05
+    x0 = np.array([0.3, -0.2, -2.0, 0.5, -0.1, 0.2])
+    a, b, c = np.array([0.1, -0.2, 1.0]), np.array([-0.3, 0.05, -2.0]), np.array([0.2, 0.2, 0.5])
+    zoh = lambda t: linear_model(mass, t, "zoh")
+    # attitude L = 0.12 s: a for 0.02 s, b, c; thrust L_T = 0.07 s: b's until 0.02 s, c's after
+    pred = LatencyPredictor(mass, 0.12, dt, thrust_latency_s=0.07)
+    for u in (a, b):
+        pred.predict(x0, u)
+    want = step(zoh(0.05), step(zoh(0.05), step(zoh(0.02), x0, np.r_[a[:2], b[2]]),
+                                np.r_[b[:2], c[2]]), c)
+    np.testing.assert_allclose(pred.predict(x0, c), want, atol=1e-12)
+    # L_T = L: every input replayed whole, the thrust with its roll and pitch
+    whole = LatencyPredictor(mass, 0.12, dt, thrust_latency_s=0.12)
+    for u in (a, b):
+        whole.predict(x0, u)
+    want = step(zoh(0.05), step(zoh(0.05), step(zoh(0.02), x0, a), b), c)
+    np.testing.assert_allclose(whole.predict(x0, c), want, atol=1e-12)
+    with pytest.raises(ValueError, match="latencies"):
+        LatencyPredictor(mass, 0.1, dt, thrust_latency_s=-0.01)

@@ -32,7 +32,8 @@ class LqrController:
     def __init__(self, tuning: Tuning, *, preview: bool = False) -> None:
         self.tuning = tuning
         self.preview = preview
-        self._latency = LatencyPredictor(tuning.mass_kg, tuning.latency_s, tuning.control_dt_s)
+        self._latency = LatencyPredictor(tuning.mass_kg, tuning.latency_s, tuning.control_dt_s,
+                                         tuning.thrust_latency_s)
         model = linear_model(tuning.mass_kg, tuning.control_dt_s, tuning.discretisation)
         try:
             design = lqr(model.a, model.b, tuning.q, tuning.r)

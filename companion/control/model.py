@@ -137,19 +137,52 @@ def step(model: LinearModel, x: np.ndarray, u: np.ndarray, d_mps2: np.ndarray | 
 
 class LatencyPredictor:
     """Carries a measured state over the latency ``L`` to when the next setpoint takes effect,
-    through the roll and pitch already sent that act in between: one per control period
-    ``dt``, the last ``m = ceil(L / dt)`` of them, oldest first (the oldest for the
-    ``L - (m - 1) dt`` left of its period). ``L`` is the attitude's delay (it holds the
-    attitude loop's own lag, which the thrust does not have), so the thrust is carried as the
-    last one sent over the whole of it. Call :meth:`predict` once per control step."""
+    through the inputs already sent that act in between, one per control period ``dt``.
 
-    def __init__(self, mass_kg: float, latency_s: float, dt_s: float) -> None:
+    Each channel has its own delay from a setpoint to its effect: roll and pitch ``L`` (the
+    attitude's delay, which holds the attitude loop's own lag), the thrust ``L_T``
+    (``thrust_latency_s``). The input sent ``j + 1`` periods ago acts on a channel over
+    ``[L_c - (j + 1) dt, L_c - j dt]`` from now; past its ``L_c`` a channel gets the setpoint
+    about to be sent, taken as the last one sent. ``L_T`` = 0: the thrust is the last one sent
+    throughout; ``L_T`` = ``L``: every input replayed whole. Call :meth:`predict` once per
+    control step."""
+
+    def __init__(self, mass_kg: float, latency_s: float, dt_s: float,
+                 thrust_latency_s: float = 0.0) -> None:
+        if not (latency_s >= 0.0 and thrust_latency_s >= 0.0 and dt_s > 0.0):
+            raise ValueError(f"latencies must be >= 0 and dt_s > 0, got {latency_s!r}, "
+                             f"{thrust_latency_s!r}, {dt_s!r}")
+        self.latency_s, self.thrust_latency_s, self.dt_s = latency_s, thrust_latency_s, dt_s
+        self._mass_kg = mass_kg
         self.count = math.ceil(latency_s / dt_s - 1e-9) if latency_s > 0.0 else 0
         """m: the inputs in flight."""
-        if self.count:
-            self._first = linear_model(mass_kg, latency_s - (self.count - 1) * dt_s, "zoh")
-            self._period = linear_model(mass_kg, dt_s, "zoh")
+        self._segments = self._plan() if self.count else []
+        self._models: dict[float, LinearModel] = {}
         self._inputs: deque[np.ndarray] = deque(maxlen=max(self.count, 1))
+
+    def _plan(self) -> list[tuple[float, int, int]]:
+        """``(duration_s, j_attitude, j_thrust)`` per piece of ``[0, L]`` (``j``: periods ago
+        minus one the input was sent, 0 the last one)."""
+        cuts = {0.0, self.latency_s}
+        for delay in (self.latency_s, self.thrust_latency_s):
+            cuts.update(delay - j * self.dt_s for j in range(self.count + 1)
+                        if 0.0 < delay - j * self.dt_s < self.latency_s)
+        edges = sorted(cuts)
+        pieces = []
+        for s0, s1 in zip(edges[:-1], edges[1:]):
+            if s1 - s0 < 1e-9:
+                continue
+            mid = 0.5 * (s0 + s1)
+            j_att, j_thr = (min(max(math.floor((delay - mid) / self.dt_s), 0), self.count - 1)
+                            for delay in (self.latency_s, self.thrust_latency_s))
+            pieces.append((s1 - s0, j_att, j_thr))
+        return pieces
+
+    def _model(self, duration_s: float) -> LinearModel:
+        key = round(duration_s, 9)
+        if key not in self._models:
+            self._models[key] = linear_model(self._mass_kg, duration_s, "zoh")
+        return self._models[key]
 
     def reset(self) -> None:
         """Forget the inputs in flight."""
@@ -157,22 +190,16 @@ class LatencyPredictor:
 
     def predict(self, x: np.ndarray, u_acting: np.ndarray, d_mps2: np.ndarray | None = None
                 ) -> np.ndarray:
-        """``x`` (6,) carried over the latency; ``u_acting`` (3,) is the input of the period
-        that ends when the next setpoint takes effect (the last one sent), the earlier roll and
-        pitch those of the previous calls (before the first call: ``u_acting`` held)."""
+        """``x`` (6,) carried over the latency; ``u_acting`` (3,) is the last setpoint sent, the
+        earlier ones those of the previous calls (before the first call: ``u_acting`` held)."""
         if not self.count:
             return np.asarray(x, float)
         u = np.asarray(u_acting, float).copy()
         while len(self._inputs) < self.count - 1:
             self._inputs.append(u)
         self._inputs.append(u)
-        inputs = iter(self._inputs)
-        x = step(self._first, x, _with_thrust(next(inputs), u), d_mps2)
-        for u_k in inputs:
-            x = step(self._period, x, _with_thrust(u_k, u), d_mps2)
+        newest_first = list(reversed(self._inputs))
+        for duration, j_att, j_thr in self._segments:
+            u_k = np.array([newest_first[j_att][0], newest_first[j_att][1], newest_first[j_thr][2]])
+            x = step(self._model(duration), x, u_k, d_mps2)
         return x
-
-
-def _with_thrust(u_attitude: np.ndarray, u_thrust: np.ndarray) -> np.ndarray:
-    """Roll and pitch of the first, dc of the second."""
-    return np.array([u_attitude[0], u_attitude[1], u_thrust[2]])

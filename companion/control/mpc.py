@@ -98,7 +98,8 @@ class MpcController:
         self._q_full = np.block([[tuning.q, np.zeros((NX6, extra))],
                                  [np.zeros((extra, NX6)), np.zeros((extra, extra))]])
         self._x_max = np.concatenate([tuning.x_max, np.full(extra, tuning.u_max[0])])
-        self._latency = LatencyPredictor(tuning.mass_kg, tuning.latency_s, tuning.control_dt_s)
+        self._latency = LatencyPredictor(tuning.mass_kg, tuning.latency_s, tuning.control_dt_s,
+                                         tuning.thrust_latency_s)
         try:
             self.lqr = lqr(self.model.a, self.model.b, self._q_full, tuning.r)
             self.terminal_cost = lqr_cost_to_go(self.lqr, self._q_full, tuning.r, tuning.s)

@@ -67,6 +67,11 @@ class Tuning:
     plus the inner loop's lag. The MPC and the LQR predict the measured state forward by it
     (exact model, last applied input, disturbance estimate) before deciding; 0 is the paper's
     ideal attitude loop. Over a real link, 0 makes the default costs limit-cycle."""
+    thrust_latency_s: float = 0.0
+    """Delay from the measured state to the thrust setpoint taking effect (s): telemetry age
+    plus the thrust's own dead time, which has no attitude loop in it. The thrust setpoints
+    sent within it are replayed when the state is carried over ``latency_s``; 0 carries the
+    last one sent throughout. `companion identify` fits it from its thrust steps."""
     attitude_time_constant_s: float = 0.15
     """First-order time constant of the vehicle's roll and pitch following their setpoints (s),
     after ``latency_s``. > 0 adds roll and pitch to the MPC's state (an 8-state model, exact
@@ -250,7 +255,8 @@ class Tuning:
 # Which TOML table each field lives in.
 _TABLES: dict[str, tuple[str, ...]] = {
     "vehicle": ("mass_kg", "rotor_count", "rotor_thrust_max_n", "thrust_usable_fraction"),
-    "model": ("ts_s", "control_dt_s", "discretisation", "latency_s", "attitude_time_constant_s"),
+    "model": ("ts_s", "control_dt_s", "discretisation", "latency_s", "thrust_latency_s",
+              "attitude_time_constant_s"),
     "mpc": ("horizon_steps", "state_cost_q", "input_cost_r", "input_change_cost_s", "terminal_set",
             "state_slack_penalty", "terminal_slack_penalty", "reference_distance_max_m"),
     "limits": ("pos_abs_max_m", "vel_abs_max_mps", "tilt_abs_max_deg", "dc_abs_max_n",
@@ -284,7 +290,7 @@ def _validate(t: Tuning) -> None:
                 "observer_disturbance_rate_mps3", "time_budget_s", "osqp_eps_abs", "osqp_eps_rel",
                 "osqp_rho", "pid_tilt_max_deg", "pid_xy_vel_max_mps", "pid_z_vel_max_up_mps",
                 "pid_z_vel_max_down_mps")
-    non_negative = ("latency_s", "attitude_time_constant_s", "pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
+    non_negative = ("latency_s", "thrust_latency_s", "attitude_time_constant_s", "pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
                     "pid_xy_vel_d", "pid_z_pos_p_per_s", "pid_z_vel_p_per_s",
                     "pid_z_vel_i_per_s2", "pid_z_vel_d", "pid_preview_s")
     for name in positive + non_negative:

@@ -140,6 +140,25 @@ def test_drag_and_hover_thrust_from_synthetic_flights():
     assert hover_thrust([0.48, 0.49, 0.50, 0.9], [0.0, 0.01, -0.02, 1.0]) == pytest.approx(0.49)
 
 
+@pytest.mark.parametrize("delay", [0.0, 0.13, 0.31])
+def test_the_thrust_delay_is_found_between_samples(delay):
+    """Thrust doublets at 20 Hz, the vertical speed (v' = 15 (u(t - L) - 0.5) - 0.4 v, fine
+    Euler) sampled at 50 Hz: the delay comes back to within the fine step, not the sample's."""
+    from companion.control.identification import fit_delayed_velocity_model
+    t_sp, u = doublet_setpoints(amplitude=0.08, hold=0.5, t0=1.0, end=3.5)
+    u = u + 0.5
+    dt = 1e-4
+    grid = np.arange(0.0, 3.5, dt)
+    acting = u[np.clip(np.searchsorted(t_sp, grid - delay, side="right") - 1, 0, u.size - 1)]
+    v = np.zeros_like(grid)
+    for i in range(1, grid.size):
+        v[i] = v[i - 1] + dt * (15.0 * (acting[i - 1] - 0.5) - 0.4 * v[i - 1])
+    t = np.arange(0.8, 3.4, 0.02)
+    found, fit = fit_delayed_velocity_model(t_sp, u, [(t, np.interp(t, grid, v))])
+    assert found == pytest.approx(delay, abs=0.003)
+    assert fit.gain == pytest.approx(15.0, rel=0.02) and fit.k_per_s == pytest.approx(0.4, abs=0.05)
+
+
 # --- the vehicle file -------------------------------------------------------------------------
 
 def good_fits():
@@ -151,16 +170,26 @@ def good_fits():
 
 def test_the_vehicle_file_round_trips_and_sets_the_tuning(tmp_path):
     model = vehicle_model_from_fits(good_fits(), {"hover_thrust_norm": 0.49,
-                                                  "drag_per_s": math.nan})
+                                                  "drag_per_s": math.nan}, thrust_latency_s=0.23)
     path = tmp_path / "v.toml"
     path.write_text(vehicle_toml(model, ["test"]))
     loaded = load_vehicle_model(path)
     assert loaded.latency_s == pytest.approx(0.12, rel=0.01)
     assert loaded.attitude_time_constant_s == pytest.approx(0.2, rel=0.01)
     assert loaded.identified["hover_thrust_norm"] == 0.49 and "drag_per_s" not in loaded.identified
+    assert loaded.thrust_latency_s == 0.23
     tuning = apply_vehicle_model(load_tuning("default"), loaded)
     assert (tuning.latency_s, tuning.attitude_time_constant_s) == (loaded.latency_s,
                                                                     loaded.attitude_time_constant_s)
+    assert tuning.thrust_latency_s == 0.23
+    # a file without the thrust's delay (not identified, or written before it was) leaves the
+    # tuning's as it is
+    older = tmp_path / "older.toml"
+    older.write_text(vehicle_toml(vehicle_model_from_fits(good_fits()), ["test"]))
+    assert "# thrust_latency_s: not identified" in older.read_text()
+    assert load_vehicle_model(older).thrust_latency_s is None
+    assert apply_vehicle_model(load_tuning("default"), load_vehicle_model(older)) \
+        .thrust_latency_s == load_tuning("default").thrust_latency_s
 
     # `fly --vehicle` (and demo, which shares the arguments) applies it over the tuning
     import argparse
@@ -184,6 +213,8 @@ BAD_FILES = [
     ("[model]\nlatency_s = 0.1\nattitude_time_constant_s = '0.15'\n",
      "model.attitude_time_constant_s: expected a number"),
     ("[identified]\nroll_r2 = 0.9\n", "model: missing [model] table"),
+    ("[model]\nlatency_s = 0.1\nattitude_time_constant_s = 0.15\nthrust_latency_s = -0.1\n",
+     "model.thrust_latency_s: must be >= 0"),
 ]
 
 
@@ -222,9 +253,11 @@ def test_an_existing_vehicle_file_is_not_overwritten_without_force(tmp_path):
 
 # --- the analysis of a record -----------------------------------------------------------------
 
-def synthetic_record(delay=0.1, tau=0.15, drag=1.0, noise_deg=0.1, seed=1) -> IdentifyRecord:
+def synthetic_record(delay=0.1, tau=0.15, drag=1.0, noise_deg=0.1, seed=1,
+                     thrust_delay=0.07) -> IdentifyRecord:
     """A record as an identification flight makes it: the schedule's setpoints at 20 Hz, the
-    FOPDT attitude at 100 Hz, velocities from the tilt with linear drag at 50 Hz."""
+    FOPDT attitude at 100 Hz, horizontal velocities from the tilt with linear drag and the
+    vertical one from the thrust ``thrust_delay`` s after it was sent, at 50 Hz."""
     rng = np.random.default_rng(seed)
     o = IdentifyOptions(connect_url="udpin://127.0.0.1:14540", repeats=1)
     schedule = excitation_schedule(o)
@@ -256,8 +289,13 @@ def synthetic_record(delay=0.1, tau=0.15, drag=1.0, noise_deg=0.1, seed=1) -> Id
     for i in range(1, t_att.size):
         ve[i] = ve[i - 1] + dt * (G * math.tan(math.radians(roll[i - 1])) - drag * ve[i - 1])
         vn[i] = vn[i - 1] + dt * (-G * math.tan(math.radians(pitch[i - 1])) - drag * vn[i - 1])
-    rec.position = [(t, 0.0, 0.0, -2.5, n, e, 0.0) for t, n, e in zip(t_att[::2], vn[::2],
-                                                                       ve[::2])]
+    thrust = rows[np.clip(np.searchsorted(t_sp, t_att - thrust_delay, side="right") - 1, 0,
+                          t_sp.size - 1), 4]
+    vu = np.zeros(t_att.size)
+    for i in range(1, t_att.size):   # v_up' = 20 m/s² per unit thrust off hover - 0.3 v_up
+        vu[i] = vu[i - 1] + dt * (20.0 * (thrust[i - 1] - hover) - 0.3 * vu[i - 1])
+    rec.position = [(t, 0.0, 0.0, -2.5, n, e, -u) for t, n, e, u in
+                    zip(t_att[::2], vn[::2], ve[::2], vu[::2])]
     return rec
 
 
@@ -270,12 +308,16 @@ def test_a_record_is_fitted_and_a_bad_one_writes_nothing(tmp_path):
         assert fit.time_constant_s == pytest.approx(0.15, rel=0.03), axis
     assert ident.hover_thrust_norm == pytest.approx(0.49, abs=0.002)
     assert ident.drag is not None and ident.drag.k_per_s == pytest.approx(1.0, rel=0.1)
+    assert ident.thrust_latency_s == pytest.approx(0.07, abs=0.011)
+    assert ident.hover_from_steps == pytest.approx(0.49, abs=0.005)
 
     good = tmp_path / "good.csv"
     synthetic_record().write_csv(good)
     out = tmp_path / "v.toml"
     assert main(["identify", "--from-record", str(good), "--out", str(out), "--quiet"]) == 0
-    assert load_vehicle_model(out).attitude_time_constant_s == pytest.approx(0.15, rel=0.03)
+    written = load_vehicle_model(out)
+    assert written.attitude_time_constant_s == pytest.approx(0.15, rel=0.03)
+    assert written.thrust_latency_s == pytest.approx(0.07, abs=0.011)
     assert out.with_suffix(".png").stat().st_size > 10_000
 
     bad = tmp_path / "bad.csv"
@@ -386,6 +428,10 @@ def test_identify_flies_and_finds_the_plants_attitude_loop(plant, tmp_path):
         assert rms < 0.06, (axis, rms)            # the whole curve, not just one point
     assert model.latency_s + model.attitude_time_constant_s == pytest.approx(truth_t63, rel=0.1)
     assert info["hover_thrust_norm"] == pytest.approx(0.49, abs=0.01)   # SIH quadx: 0.49
+    if plant == "default":
+        # a first-order motor lag of tau (SIH_T_TAU 0.05 s) is, in the velocity it integrates
+        # to, a pure delay of tau; the link adds nothing on loopback
+        assert model.thrust_latency_s == pytest.approx(0.05, abs=0.015)
     assert info.get("drag_per_s", 1.0) == pytest.approx(1.0, rel=0.15)  # SIH_KDV / mass
     assert out.with_suffix(".png").stat().st_size > 10_000
     truth = read_truth(log)

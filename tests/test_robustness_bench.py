@@ -20,6 +20,14 @@ def test_table_names_a_refused_identification_and_the_default_flight():
     row = text.splitlines()[-1]
     assert row.startswith("| ×4 | 100 ms | refused: refused: unsafe | – | – | – |")
     assert row.endswith("| landed | 1.0 / 2.0 / 0.0 | 25 % (max 30°) |")
+    ident = {"latency_s": 0.3, "attitude_time_constant_s": 0.15, "thrust_latency_s": 0.25}
+    row = table([{"slowdown": 1.0, "delay_ms": 100.0, "identify_error": "", "identified": ident,
+                  "with_identified": hold, "with_default": hold}]).splitlines()[-1]
+    assert row.startswith("| ×1 | 100 ms | 0.300 / 0.150 / 0.250 | landed | 1.0 / 2.0 / 0.0 |")
+    ident["thrust_latency_s"] = None                       # not identified
+    assert "| 0.300 / 0.150 / – |" in table([{"slowdown": 1.0, "delay_ms": 0.0,
+                                              "identify_error": "", "identified": ident,
+                                              "with_identified": hold, "with_default": hold}])
 
 
 def test_bad_arguments_are_refused_before_anything_flies(capsys):

@@ -12,11 +12,12 @@ Pure: arrays in, fits out (numpy and scipy only). `companion identify`
 * Horizontal linear drag (per unit mass, 1/s), if the data allow: ``dv/dt = a g tan(tilt) - k v
   + b`` in the heading frame, integrated over each window (no differentiation of noisy
   velocities), linear least squares.
-* Vertical: the same integrated regression of the vertical velocity on the thrust setpoint
-  (delayed by the attitude latency) gives the thrust at zero acceleration, a second hover
-  thrust estimate.
+* Vertical: the same integrated regression of the vertical velocity on the thrust setpoint,
+  over a grid of delays, gives the thrust's delay (the best R²) and the thrust at zero
+  acceleration, a second hover thrust estimate.
 
-The vehicle file: ``[model] latency_s, attitude_time_constant_s`` (the tuning fields they set,
+The vehicle file: ``[model] latency_s, attitude_time_constant_s`` and, if identified,
+``thrust_latency_s`` (the tuning fields they set,
 `apply_vehicle_model`), and an informational ``[identified]`` table (per-axis values, R²,
 hover thrust, drag). `load_vehicle_model` refuses a file whose time constants are missing,
 not finite or negative, naming the field.
@@ -240,15 +241,22 @@ def _cumtrapz(t: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 def fit_velocity_model(windows: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> LinearFit:
     """Least squares of ``v(t) - v(t0) = gain ∫input - k ∫v + bias (t - t0)`` over each window
-    ``(t_s, input, v_mps)`` (common gain and k, a bias per window)."""
+    ``(t_s, input, v_mps)`` (common gain and k, a bias per window; the input sampled with v)."""
+    return _fit_integrated([(np.asarray(t, float), _cumtrapz(np.asarray(t, float),
+                                                             np.asarray(x, float)), v)
+                            for t, x, v in windows])
+
+
+def _fit_integrated(windows: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> LinearFit:
+    """`fit_velocity_model` given ``(t_s, ∫input from t0, v_mps)`` per window."""
     rows, rhs, v_all = [], [], []
     n_win = len(windows)
-    for i, (t, x, v) in enumerate(windows):
-        t, x, v = (np.asarray(a, dtype=float) for a in (t, x, v))
+    for i, (t, int_x, v) in enumerate(windows):
+        t, int_x, v = (np.asarray(a, dtype=float) for a in (t, int_x, v))
         if t.size < 5:
             continue
         block = np.zeros((t.size, 2 + n_win))
-        block[:, 0] = _cumtrapz(t, x)
+        block[:, 0] = int_x
         block[:, 1] = -_cumtrapz(t, v)
         block[:, 2 + i] = t - t[0]
         rows.append(block)
@@ -268,6 +276,41 @@ def fit_velocity_model(windows: Sequence[tuple[np.ndarray, np.ndarray, np.ndarra
     return LinearFit(gain=float(coef[0]), k_per_s=float(coef[1]),
                      biases=tuple(float(c) for c in coef[2:]), r2=r2,
                      speed_range_mps=float(v.max() - v.min()), samples=int(b.size))
+
+
+THRUST_DELAYS_S = np.round(np.arange(0.0, 0.6001, 0.005), 3)
+"""Candidate thrust delays (s) of `fit_delayed_velocity_model`."""
+
+
+def held_integral(t_sp_s: np.ndarray, values: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """``∫ u`` from ``t_s[0]`` to each of ``t_s`` of the piecewise-constant setpoint, exact
+    (not sampled: a delay shifts it continuously)."""
+    t_sp_s, values = np.asarray(t_sp_s, float), np.asarray(values, float)
+    cumulative = np.concatenate([[0.0], np.cumsum(values[:-1] * np.diff(t_sp_s))])
+
+    def antiderivative(t: np.ndarray) -> np.ndarray:
+        i = np.clip(np.searchsorted(t_sp_s, t, side="right") - 1, 0, len(values) - 1)
+        return cumulative[i] + values[i] * (t - t_sp_s[i])
+
+    t_s = np.asarray(t_s, float)
+    return antiderivative(t_s) - antiderivative(t_s[:1])
+
+
+def fit_delayed_velocity_model(t_sp_s: np.ndarray, u_sp: np.ndarray,
+                               windows: Sequence[tuple[np.ndarray, np.ndarray]],
+                               delays_s: Sequence[float] = THRUST_DELAYS_S
+                               ) -> tuple[float, LinearFit]:
+    """The delay (s) from the setpoints ``(t_sp_s, u_sp)`` to the velocity windows
+    ``(t_s, v_mps)`` that `fit_velocity_model` explains best (highest R²), and that fit."""
+    best: tuple[float, LinearFit] | None = None
+    for delay in delays_s:
+        fit = _fit_integrated([(t, held_integral(t_sp_s + delay, u_sp, t), v)
+                               for t, v in windows if len(t)])
+        if math.isfinite(fit.r2) and (best is None or fit.r2 > best[1].r2):
+            best = (float(delay), fit)
+    if best is None:
+        raise IdentificationError("velocity fit: no delay explains the data")
+    return best
 
 
 def heading_frame(vel_n: np.ndarray, vel_e: np.ndarray, yaw_rad: np.ndarray
@@ -293,10 +336,12 @@ class VehicleModel:
     identified: dict[str, Any] = field(default_factory=dict)
     """The informational [identified] table (per-axis fits, hover thrust, drag, ...)."""
     source: str = "vehicle model"
+    thrust_latency_s: float | None = None
+    """The thrust's delay (s); None: not identified (the tuning's stays)."""
 
 
-def vehicle_model_from_fits(fits: dict[str, FopdtFit], identified: dict[str, Any] | None = None
-                            ) -> VehicleModel:
+def vehicle_model_from_fits(fits: dict[str, FopdtFit], identified: dict[str, Any] | None = None,
+                            thrust_latency_s: float | None = None) -> VehicleModel:
     """The model the MPC gets: one latency and one time constant, the mean over the axes
     (the MPC's model has a single attitude lag for roll and pitch)."""
     for axis, fit in fits.items():
@@ -310,7 +355,8 @@ def vehicle_model_from_fits(fits: dict[str, FopdtFit], identified: dict[str, Any
     info.update(identified or {})
     latency = float(np.mean([f.delay_s for f in fits.values()]))
     tau = float(np.mean([f.time_constant_s for f in fits.values()]))
-    return VehicleModel(round(latency, 4), round(tau, 4), info)
+    thrust = None if thrust_latency_s is None else round(float(thrust_latency_s), 4)
+    return VehicleModel(round(latency, 4), round(tau, 4), info, thrust_latency_s=thrust)
 
 
 def _toml_value(value: Any) -> str:
@@ -327,7 +373,10 @@ def _toml_value(value: Any) -> str:
 _MODEL_COMMENTS = {
     "latency_s": "pure delay from the setpoint to the attitude moving (s), mean of roll and pitch",
     "attitude_time_constant_s": "first-order lag of roll and pitch to their setpoints (s)",
+    "thrust_latency_s": "pure delay from the thrust setpoint to the vertical speed moving (s)",
 }
+_MODEL_OPTIONAL = ("thrust_latency_s",)
+"""Fields a vehicle file may leave out (older files, or a thrust delay that was not fitted)."""
 _IDENTIFIED_COMMENTS = {
     "hover_thrust_norm": "median thrust setpoint while holding altitude (0..1)",
     "hover_thrust_from_steps_norm": "thrust at zero vertical acceleration, from the thrust steps",
@@ -341,8 +390,12 @@ def vehicle_toml(model: VehicleModel, header: Sequence[str] = ()) -> str:
     lines = [f"# {h}" for h in header]
     lines += ["# Apply it with `companion fly --vehicle FILE`: [model] is set over the tuning;",
               "# [identified] is for information only.", "", "[model]"]
-    for key in ("latency_s", "attitude_time_constant_s"):
-        lines.append(f"{key} = {_toml_value(getattr(model, key))}  # {_MODEL_COMMENTS[key]}")
+    for key in _MODEL_COMMENTS:
+        value = getattr(model, key)
+        if value is None:
+            lines.append(f"# {key}: not identified")
+            continue
+        lines.append(f"{key} = {_toml_value(value)}  # {_MODEL_COMMENTS[key]}")
     lines += ["", "[identified]"]
     for key, value in model.identified.items():
         if isinstance(value, float) and not math.isfinite(value):
@@ -371,6 +424,8 @@ def vehicle_model_from_dict(doc: dict[str, Any], source: str = "vehicle file") -
                    f"{', '.join(_MODEL_COMMENTS)})")
     values = {}
     for key in _MODEL_COMMENTS:
+        if key not in model and key in _MODEL_OPTIONAL:
+            continue
         if key not in model:
             raise fail(f"model.{key}", "missing")
         value = model[key]
@@ -385,7 +440,7 @@ def vehicle_model_from_dict(doc: dict[str, Any], source: str = "vehicle file") -
     if not isinstance(identified, dict):
         raise fail("identified", "must be a table")
     return VehicleModel(values["latency_s"], values["attitude_time_constant_s"],
-                        dict(identified), source)
+                        dict(identified), source, values.get("thrust_latency_s"))
 
 
 def load_vehicle_model(path: str | Path) -> VehicleModel:
@@ -401,11 +456,11 @@ def load_vehicle_model(path: str | Path) -> VehicleModel:
 
 
 def apply_vehicle_model(tuning: Tuning, model: VehicleModel) -> Tuning:
-    """``tuning`` with the vehicle's latency and attitude time constant."""
+    """``tuning`` with the vehicle's latencies and attitude time constant."""
+    fields = {key: getattr(model, key) for key in _MODEL_COMMENTS
+              if getattr(model, key) is not None}
     try:
-        return tuning_from_dict({"model": {"latency_s": model.latency_s,
-                                           "attitude_time_constant_s":
-                                               model.attitude_time_constant_s}}, tuning)
+        return tuning_from_dict({"model": fields}, tuning)
     except TuningError as e:
         raise IdentificationError(f"{model.source}: {e}") from None
 

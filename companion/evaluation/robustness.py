@@ -93,7 +93,8 @@ async def one_vehicle(slowdown: float, delay_ms: float, work: Path) -> dict:
     if not row["identify_error"]:
         model = load_vehicle_model(vehicle)
         row["identified"] = {"latency_s": model.latency_s,
-                             "attitude_time_constant_s": model.attitude_time_constant_s}
+                             "attitude_time_constant_s": model.attitude_time_constant_s,
+                             "thrust_latency_s": model.thrust_latency_s}
         row["with_identified"] = await _fly(args, with_vehicle(tuning, vehicle),
                                             work / f"{name}-identified.csv")
     row["with_default"] = await _fly(args, tuning, work / f"{name}-default.csv")
@@ -108,12 +109,14 @@ def table(rows: list[dict]) -> str:
         handover = f.get("handover_s", math.nan)
         outcome = f["outcome"] + ("" if math.isnan(handover) else f", PID from {handover:.1f} s")
         return f"{outcome} | {p2p} | {100 * f['at_bound']:.0f} % (max {f['max_tilt_sp_deg']:.0f}°)"
-    lines = ["| attitude loop | extra delay | identified L / tau (s) | identified model: outcome | "
+    lines = ["| attitude loop | extra delay | identified L / tau / L_T (s) | identified model: outcome | "
              "hold p2p n/e/d (cm) | sp at bound | default model: outcome | hold p2p n/e/d (cm) "
              "| sp at bound |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         ident = r.get("identified")
-        fit = (f"{ident['latency_s']:.3f} / {ident['attitude_time_constant_s']:.3f}" if ident
+        thrust = ident.get("thrust_latency_s") if ident else None
+        fit = (f"{ident['latency_s']:.3f} / {ident['attitude_time_constant_s']:.3f} / "
+               + ("–" if thrust is None else f"{thrust:.3f}") if ident
                else f"refused: {r['identify_error']}")
         lines.append(f"| ×{r['slowdown']:g} | {r['delay_ms']:g} ms | {fit} | "
                      f"{cells(r.get('with_identified'))} | {cells(r['with_default'])} |")

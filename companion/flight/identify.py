@@ -39,8 +39,9 @@ import numpy as np
 
 from companion.control.factory import make_controller
 from companion.control.interface import reference_row_count
-from companion.control.identification import (AXES, FopdtFit, IdentificationError, LinearFit,
-                                              VehicleModel, Window, check_fit, drag_usable,
+from companion.control.identification import (AXES, R2_MIN, FopdtFit, IdentificationError,
+                                              LinearFit, VehicleModel, Window, check_fit,
+                                              drag_usable, fit_delayed_velocity_model,
                                               fit_fopdt, fit_velocity_model, heading_frame,
                                               hover_thrust, vehicle_model_from_fits,
                                               vehicle_toml)
@@ -591,8 +592,16 @@ class Identification:
     hover_thrust_norm: float
     hover_from_steps: float
     vertical: LinearFit | None
+    thrust_latency_s: float
+    """The thrust steps' delay (s) at their best fit (NaN if none)."""
     drag: LinearFit | None
     mpc_thr_hover: float
+
+    @property
+    def thrust_latency_usable(self) -> bool:
+        """The thrust steps fitted well enough for their delay to go into the vehicle file."""
+        v = self.vertical
+        return v is not None and v.gain > 0.0 and math.isfinite(v.r2) and v.r2 >= R2_MIN
 
     @property
     def latency_s(self) -> float:
@@ -611,7 +620,9 @@ class Identification:
             "drag_per_s": round(self.drag.k_per_s, 4) if self.drag is not None
             and drag_usable(self.drag) else math.nan,
         }
-        return vehicle_model_from_fits({k: a.fit for k, a in self.axes.items()}, info)
+        return vehicle_model_from_fits(
+            {k: a.fit for k, a in self.axes.items()}, info,
+            thrust_latency_s=self.thrust_latency_s if self.thrust_latency_usable else None)
 
 
 def analyse(record: IdentifyRecord, *, pre_s: float = 0.3, post_s: float = 0.1) -> Identification:
@@ -647,19 +658,17 @@ def analyse(record: IdentifyRecord, *, pre_s: float = 0.3, post_s: float = 0.1) 
     vd = np.interp(ctl[:, 0], pos[:, 0], pos[:, 6]) if pos.shape[0] else np.zeros(ctl.shape[0])
     hover = hover_thrust(ctl[in_hold, 4], vd[in_hold])
 
-    # vertical: thrust doublets, v_up' = gain * thrust(t - L) - k v_up + bias
-    vertical, hover_steps = None, math.nan
+    # vertical: thrust doublets, v_up' = gain * thrust(t - L_T) - k v_up + bias
+    vertical, thrust_latency, hover_steps = None, math.nan, math.nan
     v_windows = []
     for _, kind, t0, t1 in segments:
         if kind != "thrust":
             continue
         w = (pos[:, 0] >= t0) & (pos[:, 0] <= t1 + 0.3)
-        t = pos[w, 0]
-        thrust = _held(sp[:, 0] + latency, sp[:, 4], t)
-        v_windows.append((t, thrust, -pos[w, 6]))
+        v_windows.append((pos[w, 0], -pos[w, 6]))
     if v_windows:
         try:
-            vertical = fit_velocity_model(v_windows)
+            thrust_latency, vertical = fit_delayed_velocity_model(sp[:, 0], sp[:, 4], v_windows)
             if vertical.gain > 0 and vertical.biases:
                 hover_steps = float(-np.mean(vertical.biases) / vertical.gain)
         except IdentificationError:
@@ -688,13 +697,8 @@ def analyse(record: IdentifyRecord, *, pre_s: float = 0.3, post_s: float = 0.1) 
             drag = fit_velocity_model(h_windows)
         except IdentificationError:
             drag = None
-    return Identification(axes, hover, hover_steps, vertical, drag, record.mpc_thr_hover)
-
-
-def _held(t_sp: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """The piecewise-constant setpoint in force at each of ``t``."""
-    i = np.searchsorted(t_sp, t, side="right") - 1
-    return values[np.clip(i, 0, len(values) - 1)]
+    return Identification(axes, hover, hover_steps, vertical, thrust_latency, drag,
+                          record.mpc_thr_hover)
 
 
 def report_lines(ident: Identification) -> list[str]:
@@ -710,8 +714,10 @@ def report_lines(ident: Identification) -> list[str]:
                  f"MPC_THR_HOVER {ident.mpc_thr_hover:.4f})")
     if ident.vertical is not None:
         v = ident.vertical
-        lines.append(f"thrust steps: thrust at zero vertical acceleration {ident.hover_from_steps:.4f},"
-                     f" {v.gain:.2f} m/s² per unit thrust, R² {v.r2:.3f}")
+        verdict = "" if ident.thrust_latency_usable else " (delay not used: poor fit)"
+        lines.append(f"thrust steps: delay {ident.thrust_latency_s:.3f} s, thrust at zero vertical"
+                     f" acceleration {ident.hover_from_steps:.4f}, {v.gain:.2f} m/s² per unit"
+                     f" thrust, R² {v.r2:.3f}{verdict}")
     if ident.drag is not None:
         d = ident.drag
         verdict = "" if drag_usable(d) else " (not used: poor fit or too little speed)"

@@ -58,10 +58,13 @@ def test_a_killed_evaluation_leaves_no_flight_behind(tmp_path):
     """`companion evaluate --jobs 2` flies in worker processes, each with its plant: killed
     (SIGKILL: no cleanup runs), the workers and their plants end too."""
     logs = tmp_path / "logs"
+    scratch = tmp_path / "tmp"                  # its TMPDIR: with --logs it needs none
+    scratch.mkdir()
     main = subprocess.Popen(
         [sys.executable, "-m", "companion", "evaluate", "--case", "paper-constant",
          "--controller", "mpc,lqr", "--checks", "none", "--jobs", "2", "--logs", str(logs),
-         "--out", str(tmp_path / "out")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+         "--out", str(tmp_path / "out")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        env={**os.environ, "TMPDIR": str(scratch)})
     try:
         deadline = time.monotonic() + 60.0
         plants: set[int] = set()
@@ -84,3 +87,4 @@ def test_a_killed_evaluation_leaves_no_flight_behind(tmp_path):
     for pid in alive:
         os.kill(pid, 9)
     assert not alive, f"outlived the evaluation: {[_processes().get(p) for p in alive]}"
+    assert not [p for p in scratch.iterdir() if p.name.startswith("companion-evaluate-")]

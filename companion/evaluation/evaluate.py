@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import os
@@ -665,8 +666,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"companion evaluate: {len(specs)} flights, {args.jobs} in parallel, "
           f"{'lockstep, ' if args.lockstep else ''}speed factor {args.speed_factor:g}",
           flush=True)
-    with tempfile.TemporaryDirectory(prefix="companion-evaluate-") as tmp:
-        log_dir = args.logs if args.logs is not None else Path(tmp)
+    # no scratch folder when the logs are kept: a killed run would leave it behind
+    scratch = (contextlib.nullcontext(args.logs) if args.logs is not None
+               else tempfile.TemporaryDirectory(prefix="companion-evaluate-"))
+    with scratch as log_dir:
+        log_dir = Path(log_dir)
         results = run_flights(specs, log_dir, jobs=args.jobs, retries=args.retries,
                               progress=progress)
         wall_s = time.monotonic() - t0

@@ -110,3 +110,31 @@ def test_the_baselines_with_preview_start_before_the_step():
         seeing = controller(t, preview=True).step(np.zeros(6), rows, np.zeros(3)).u
         assert np.allclose(blind, 0.0), name
         assert seeing[1] < -1e-3, name  # pitch nose down: moving north already
+
+
+@pytest.mark.parametrize("cutoff_hz", [5.0, 0.0])
+def test_pid_d_term_acts_on_the_velocity_difference_low_passed_as_mc_pos_control(cutoff_hz):
+    """Only the D term on (P negligible, I off, no tilt-rate band): a north velocity ramp of 0.5 m/s² asks
+    for a pitch of -D * vel_dot / g, with vel_dot PX4's AlphaFilter of the difference: after k
+    differences 0.5 (1 - (1 - alpha)^k), alpha = dt / (dt + 1 / (2 pi f_c)); f_c = 0: 0.5."""
+    dt = 0.05
+    t = dataclasses.replace(Tuning(), pid_xy_pos_p_per_s=0.0, pid_xy_vel_p_per_s=1e-12,
+                            pid_xy_vel_i_per_s2=0.0, pid_xy_vel_d=1.0,
+                            pid_vel_deriv_lp_hz=cutoff_hz, tilt_rate_max_degps=1e6)
+    pid = PidController(t)
+    alpha = dt / (dt + 1 / (2 * math.pi * cutoff_hz)) if cutoff_hz else 1.0
+    hold = np.zeros((1, 6))
+    u = np.zeros(3)
+    for k in range(8):
+        x = np.array([0.0, 0.0, 0.0, 0.5 * k * dt, 0.0, 0.0])
+        u = pid.step(x, hold, u).u
+        want = 0.5 * (1 - (1 - alpha) ** k)
+        assert u[1] == pytest.approx(want / GRAVITY_MPS2, abs=1e-12), k
+
+
+def test_no_velocity_p_is_refused():
+    """The horizontal anti-windup divides by it (PX4's minimum is 1.2): 0 would make the
+    integrator NaN and the output silently zero."""
+    from companion.control.tuning import TuningError, tuning_from_dict
+    with pytest.raises(TuningError, match="pid.pid_xy_vel_p_per_s: must be > 0"):
+        tuning_from_dict({"pid": {"pid_xy_vel_p_per_s": 0.0}})

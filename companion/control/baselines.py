@@ -99,7 +99,8 @@ class PidController:
 
     Position error -> velocity setpoint (MPC_XY_P, MPC_Z_P, velocity limits, reference velocity
     as feed-forward); velocity error -> acceleration setpoint (P, I, D on the measured
-    acceleration, here the finite difference of the velocity); acceleration -> body z axis with
+    acceleration, here the finite difference of the velocity low-passed as PX4's MPC_VELD_LP);
+    acceleration -> body z axis with
     PX4's tilt limit and a collective thrust. Anti-windup as PX4: tracking anti-windup
     horizontally (gain 2 / MPC_XY_VEL_P_ACC), integration stopped vertically while the thrust
     saturates in the direction of the error, |vertical integral| <= g. The output is then
@@ -114,12 +115,16 @@ class PidController:
         self._vel_p = np.array([t.pid_xy_vel_p_per_s] * 2 + [t.pid_z_vel_p_per_s])
         self._vel_i = np.array([t.pid_xy_vel_i_per_s2] * 2 + [t.pid_z_vel_i_per_s2])
         self._vel_d = np.array([t.pid_xy_vel_d] * 2 + [t.pid_z_vel_d])
+        lp_hz, dt = t.pid_vel_deriv_lp_hz, t.control_dt_s
+        self._deriv_alpha = dt / (dt + 1.0 / (2.0 * math.pi * lp_hz)) if lp_hz > 0.0 else 1.0
+        """PX4's AlphaFilter gain dt / (dt + 1 / (2 pi f_c)) on the velocity's difference."""
         self.reset()
 
     def reset(self) -> None:
         """Zero the integrator and the derivative memory."""
         self._vel_int = np.zeros(3)
         self._vel_last: np.ndarray | None = None
+        self._vel_dot = np.zeros(3)
 
     def step(self, x: np.ndarray, reference: np.ndarray, u_prev: np.ndarray) -> ControlOutput:
         """One PX4-style position-control update over ``control_dt_s``."""
@@ -128,8 +133,10 @@ class PidController:
         if self.preview:
             reference = reference_ahead(reference, t.ts_s, t.pid_preview_s)
         pos, vel = x[:3], x[3:]
-        vel_dot = np.zeros(3) if self._vel_last is None else (vel - self._vel_last) / dt
+        if self._vel_last is not None:
+            self._vel_dot += self._deriv_alpha * ((vel - self._vel_last) / dt - self._vel_dot)
         self._vel_last = vel.copy()
+        vel_dot = self._vel_dot
         # P position -> velocity setpoint (position part prioritised over feed-forward, as PX4)
         vel_sp_pos = (reference[0, :3] - pos) * self._pos_p
         vel_sp = vel_sp_pos + reference[0, 3:]

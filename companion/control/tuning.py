@@ -162,6 +162,9 @@ class Tuning:
     """MPC_Z_VEL_I_ACC (1/s^2)."""
     pid_z_vel_d: float = 0.0
     """MPC_Z_VEL_D_ACC (dimensionless)."""
+    pid_vel_deriv_lp_hz: float = 5.0
+    """MPC_VELD_LP: cutoff of the first-order low-pass (PX4's AlphaFilter) on the velocity's
+    finite difference that the D terms act on (Hz); 0 = unfiltered."""
     pid_tilt_max_deg: float = 45.0
     """MPC_TILTMAX_AIR (deg); the output is also clipped to ``tilt_abs_max_deg`` per axis."""
     pid_xy_vel_max_mps: float = 12.0
@@ -288,11 +291,11 @@ def _validate(t: Tuning) -> None:
                 "dc_abs_max_n", "tilt_rate_max_degps", "dc_rate_max_nps", "observer_pos_noise_m",
                 "observer_vel_noise_mps", "observer_accel_noise_mps2",
                 "observer_disturbance_rate_mps3", "time_budget_s", "osqp_eps_abs", "osqp_eps_rel",
-                "osqp_rho", "pid_tilt_max_deg", "pid_xy_vel_max_mps", "pid_z_vel_max_up_mps",
-                "pid_z_vel_max_down_mps")
-    non_negative = ("latency_s", "thrust_latency_s", "attitude_time_constant_s", "pid_xy_pos_p_per_s", "pid_xy_vel_p_per_s", "pid_xy_vel_i_per_s2",
+                "osqp_rho", "pid_xy_vel_p_per_s", "pid_tilt_max_deg", "pid_xy_vel_max_mps",
+                "pid_z_vel_max_up_mps", "pid_z_vel_max_down_mps")
+    non_negative = ("latency_s", "thrust_latency_s", "attitude_time_constant_s", "pid_xy_pos_p_per_s", "pid_xy_vel_i_per_s2",
                     "pid_xy_vel_d", "pid_z_pos_p_per_s", "pid_z_vel_p_per_s",
-                    "pid_z_vel_i_per_s2", "pid_z_vel_d", "pid_preview_s")
+                    "pid_z_vel_i_per_s2", "pid_z_vel_d", "pid_vel_deriv_lp_hz", "pid_preview_s")
     for name in positive + non_negative:
         value = getattr(t, name)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):

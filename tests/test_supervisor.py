@@ -17,8 +17,11 @@ DT = 0.05
 BOUND = math.radians(30.0)
 
 
+DC_BOUND = 6.0
+
+
 def detector(**kw) -> LimitCycleDetector:
-    return LimitCycleDetector(LimitCycleParams(**kw), BOUND, DT)
+    return LimitCycleDetector(LimitCycleParams(**kw), (BOUND, BOUND, DC_BOUND), DT)
 
 
 def feed(det: LimitCycleDetector, rolls) -> list[bool]:
@@ -68,6 +71,23 @@ def test_pitch_is_watched_as_roll_is_and_window_zero_never_trips():
         detector(window_s=-1.0)
 
 
+def test_a_thrust_cycle_trips_and_is_named_a_climb_and_brake_does_not():
+    """The collective thrust, near its (smaller-side) bound: a cycle between +-90 % of it trips
+    like a roll cycle does; full thrust to climb, then 90 % down to brake, then hover, does not
+    (one reversal); nor does a cycle at 75 %."""
+    det = detector(window_s=4.0)
+    dcs = 0.9 * DC_BOUND * square_wave(1.25, 6.0) / BOUND
+    trips = [det.update(np.array([0.0, 0.0, dc])) for dc in dcs]
+    assert trips.index(True) == round(4.0 / DT) - 1 and det.cycling_input == "thrust"
+    det.reset()
+    climb = np.concatenate([np.full(15, DC_BOUND), np.full(15, -0.9 * DC_BOUND), np.zeros(100)])
+    assert not any(det.update(np.array([0.0, 0.0, dc])) for dc in climb)
+    det.reset()
+    assert not any(det.update(np.array([0.0, 0.0, 0.75 * dc / 0.9])) for dc in dcs)
+    with pytest.raises(ValueError, match="bounds"):
+        LimitCycleDetector(LimitCycleParams(), (BOUND, BOUND, 0.0), DT)
+
+
 class Banging:
     """A primary controller whose roll bangs between its bounds every 0.6 s."""
 
@@ -92,6 +112,7 @@ def test_the_supervisor_hands_the_rest_of_the_flight_to_the_fallback():
     k = switched.index(True)
     assert k == 79 and all(switched[k:]) and all(o.fallback for o in outs[k:])
     assert "limit cycle" in sup.handover and "pid flies from here" in sup.handover
+    assert "roll reversing" in sup.handover
     assert all(np.allclose(o.u, 0.0, atol=1e-9) for o in outs[k:])   # PID at rest on target
     sup.reset()
     assert sup.handover is None and sup.step(x, ref, u).status == "optimal"

@@ -33,10 +33,12 @@ def make_controller(name: str, tuning: Tuning) -> Controller:
 
 def supervised(controller: Controller, name: str, tuning: Tuning, window_s: float) -> Controller:
     """An MPC (``"mpc"``, ``"mpc-offset-free"``) that hands over to the PID baseline once its
-    roll/pitch limit-cycle over ``window_s`` (companion.control.supervisor); any other
-    controller, or ``window_s`` = 0, as it is."""
+    roll, pitch or thrust limit-cycles over ``window_s`` (companion.control.supervisor); any
+    other controller, or ``window_s`` = 0, as it is."""
     if not name.startswith("mpc") or window_s == 0.0:
         return controller
-    detector = LimitCycleDetector(LimitCycleParams(window_s=window_s),
-                                  math.radians(tuning.tilt_abs_max_deg), tuning.control_dt_s)
+    tilt = math.radians(tuning.tilt_abs_max_deg)
+    dc = min(-float(tuning.u_min[2]), float(tuning.u_max[2]))
+    detector = LimitCycleDetector(LimitCycleParams(window_s=window_s), (tilt, tilt, dc),
+                                  tuning.control_dt_s)
     return SupervisedController(controller, PidController(tuning), detector, "pid")

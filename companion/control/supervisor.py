@@ -3,10 +3,12 @@
 An MPC whose model does not match the vehicle (an attitude loop 2.5x slower than the model's,
 100 ms more delay: docs/control.md 1c) does not degrade gracefully: its roll and pitch bang
 between their bounds and the vehicle swings by metres. PX4's own cascade, with its low gains,
-flies the same vehicles. :class:`LimitCycleDetector` recognises the banging in the inputs alone
-(no model, no clock): within the last ``window_s`` a share of the steps near the tilt bound and
-reversals of the saturated sign, which a large but sound manoeuvre (saturated one way, then
-the other to stop: one reversal, a few steps) does not give. :class:`SupervisedController` flies the primary controller
+flies the same vehicles. With the link's delay unknown to it, the collective thrust cycles the
+same way (100 ms more: the vehicle bobs by tens of cm). :class:`LimitCycleDetector` recognises
+the banging in the inputs alone (no model, no clock): within the last ``window_s`` a share of
+the steps with an input near its bound and reversals of one input's near-bound sign, which a
+large but sound manoeuvre (saturated one way, then the other to stop: one reversal, a few
+steps) does not give. :class:`SupervisedController` flies the primary controller
 until the detector trips and the fallback from then on, for the rest of the flight.
 """
 
@@ -30,43 +32,58 @@ class LimitCycleParams:
     window_s: float = 4.0
     """How far back the detector looks, s; 0 = never hand over."""
     saturated_share: float = 0.25
-    """Share of the window's steps with roll or pitch near its bound that is too many."""
+    """Share of the window's steps with an input near its bound that is too many."""
     reversals: int = 2
-    """Sign reversals of one axis's near-bound input within the window that make it a cycle."""
+    """Sign reversals of one input's near-bound sign within the window that make it a cycle."""
     near_fraction: float = 0.8
     """An input at or past this fraction of its bound counts as near it (PX4 SITL's paper
-    flights: at most 12 % of any 4 s near 24 deg, one reversal)."""
+    flights: at most 12 % of any 4 s near 24 deg, one reversal; the thrust never near)."""
+
+
+INPUT_NAMES = ("roll", "pitch", "thrust")
 
 
 class LimitCycleDetector:
-    """``update(u)`` per control step -> True once the roll/pitch inputs limit-cycle."""
+    """``update(u)`` per control step -> True once the inputs limit-cycle.
 
-    def __init__(self, params: LimitCycleParams, tilt_bound_rad: float, dt_s: float) -> None:
+    ``bounds``: the magnitude each input ``(roll_rad, pitch_rad, dc_n)`` is bounded by (for an
+    asymmetric bound, the smaller side's: near means near it either way)."""
+
+    def __init__(self, params: LimitCycleParams, bounds: tuple[float, float, float],
+                 dt_s: float) -> None:
         if not (math.isfinite(params.window_s) and params.window_s >= 0.0):
             raise ValueError(f"limit-cycle window must be >= 0 s, got {params.window_s!r}")
+        if len(bounds) != len(INPUT_NAMES) or not all(b > 0.0 for b in bounds):
+            raise ValueError(f"limit-cycle bounds must be 3 numbers > 0, got {bounds!r}")
         self.params = params
-        self._bound = tilt_bound_rad * params.near_fraction
+        self._near = np.asarray(bounds, float) * params.near_fraction
         self._size = int(round(params.window_s / dt_s))
-        self._signs: deque[tuple[int, int]] = deque(maxlen=max(self._size, 1))
+        self._signs: deque[np.ndarray] = deque(maxlen=max(self._size, 1))
         self.share = 0.0
-        """Share of the last window's steps near the bound."""
+        """Share of the last window's steps with an input near its bound."""
         self.reversal_count = 0
-        """Most reversals of one axis's near-bound sign in the last window."""
+        """Most reversals of one input's near-bound sign in the last window."""
+        self.cycling_input = ""
+        """Which input reversed most (``"roll"``, ``"pitch"`` or ``"thrust"``)."""
 
     def reset(self) -> None:
         self._signs.clear()
-        self.share, self.reversal_count = 0.0, 0
+        self.share, self.reversal_count, self.cycling_input = 0.0, 0, ""
 
     def update(self, u: np.ndarray) -> bool:
         """Record the step's input ``(roll_rad, pitch_rad, dc_n)``; True if the window is full
         and cycling."""
         if self._size == 0:
             return False
-        self._signs.append(tuple(int(np.sign(v)) if abs(v) >= self._bound else 0 for v in u[:2]))
+        u = np.asarray(u, float)[:3]
+        self._signs.append(np.where(np.abs(u) >= self._near, np.sign(u), 0.0).astype(int))
         if len(self._signs) < self._size:
             return False
-        self.share = sum(1 for s in self._signs if any(s)) / self._size
-        self.reversal_count = max(_reversals([s[axis] for s in self._signs]) for axis in (0, 1))
+        signs = np.array(self._signs)
+        self.share = float(np.mean(np.any(signs != 0, axis=1)))
+        counts = [_reversals(list(signs[:, k])) for k in range(len(INPUT_NAMES))]
+        worst = int(np.argmax(counts))
+        self.reversal_count, self.cycling_input = counts[worst], INPUT_NAMES[worst]
         return self.share >= self.params.saturated_share and self.reversal_count >= self.params.reversals
 
 
@@ -100,9 +117,9 @@ class SupervisedController:
             if not self.detector.update(out.u):
                 return out
             d = self.detector
-            self.handover = (f"limit cycle: roll/pitch near the bound in {100 * d.share:.0f} % of "
-                             f"the last {d.params.window_s:g} s with {d.reversal_count} reversals; "
-                             f"{self.fallback_name} flies from here")
+            self.handover = (f"limit cycle: inputs near their bounds in {100 * d.share:.0f} % of "
+                             f"the last {d.params.window_s:g} s, {d.cycling_input} reversing "
+                             f"{d.reversal_count} times; {self.fallback_name} flies from here")
             self.fallback.reset()
         out = self.fallback.step(x, reference, u_prev)
         return ControlOutput(u=out.u, status=f"fallback: {self.fallback_name} {HANDOVER_SUFFIX}",

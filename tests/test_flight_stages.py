@@ -117,6 +117,19 @@ def test_a_vehicle_failsafe_is_named_as_such():
     assert m.outcome == "yielded: vehicle failsafe, PX4 switched to POSCTL"
 
 
+def test_a_vehicle_disarmed_in_the_climb_ends_the_flight_at_once():
+    """PX4 disarms a vehicle that has not lifted off COM_DISARM_PRFLT after arming: the climb
+    does not wait out its timeout for a vehicle that cannot fly."""
+    m = machine()
+    to_climb(m)
+    actions = m.check(obs(2.5, armed=False, on_ground=True))
+    assert kinds(actions) == [PauseWatchdog, StopStreaming, Event]
+    assert actions[1] == StopStreaming(hold=False, reason="vehicle disarmed")
+    assert "vehicle disarmed by PX4 during the climb (on the ground)" in actions[2].text
+    assert (m.stage, m.phase) == ("done", "abort")
+    assert m.outcome == "aborted: vehicle disarmed during the climb"
+
+
 def test_leaving_the_geofence_aborts_to_hold_then_lands():
     m = machine()
     to_climb(m)

@@ -279,6 +279,15 @@ class StageMachine:
                                  "commanding, yielding"))
                 self.outcome = f"yielded: mode switched to {obs.mode} by another client"
             self.set_stage("yielded", "abort", t)
+        elif self.stage in ("climb", "mission") and obs.armed is False:
+            # PX4 disarms by itself a vehicle still on the ground COM_DISARM_PRFLT after arming
+            # (a climb that never lifted off), and on a kill switch or a failure
+            self._emit(PauseWatchdog(), StopStreaming(hold=False, reason="vehicle disarmed"),
+                       Event(f"vehicle disarmed by PX4 during the {self.stage} "
+                             f"({'on the ground' if obs.on_ground else 'in the air'}): "
+                             "stopped streaming"))
+            self.outcome = f"aborted: vehicle disarmed during the {self.stage}"
+            self.set_stage("done", "abort", t)
         elif self.stage in OFFBOARD_STAGES:
             rel = np.asarray(obs.pos_ned_m) - self.origin
             fence = "box" if not self.geofence.contains(rel) else \

@@ -619,6 +619,7 @@ class PlantServer:
         ]
         self._log = GroundTruthLog(self._log_file, meta=meta, meta_out=self._meta_file,
                                    physics_dt_s=1.0 / o.physics_rate_hz, log_rate_hz=o.log_rate_hz)
+        self._meta_file.flush()   # whole at once: a plant killed before its first flush keeps it
 
     def _write_log(self) -> None:
         batches = self.session.pop_log_batches()

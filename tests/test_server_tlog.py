@@ -69,3 +69,15 @@ def test_the_writer_stops_at_its_size_limit():
     assert writer.full and writer.frames_written == 3
     assert len(out.getvalue()) == 3 * (8 + len(frame))
     assert out.getvalue()[:8] == (1_000_000).to_bytes(8, "big")
+
+
+def test_a_plant_killed_at_once_leaves_its_whole_ground_truth_sidecar(tmp_path):
+    """The metadata is written and flushed when the log opens (it was left to the periodic
+    flush: a plant killed within its first second left an empty sidecar)."""
+    from server_harness import truth_meta
+    log = tmp_path / "truth.csv"
+    with PlantProcess("--log", str(log), offboard_remote_port=free_udp_port(),
+                      gcs_remote_port=free_udp_port()) as proc:
+        proc.stop(sig=signal.SIGKILL)
+    meta = truth_meta(log)
+    assert meta["lockstep"] == "off" and meta["speed_factor"] == "1" and "scenario" in meta

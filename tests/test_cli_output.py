@@ -8,10 +8,8 @@ import sys
 
 
 def test_demo_json_prints_only_json_on_stdout(tmp_path):
-    # x3, not faster: with the suite's other worker flying beside it, x5 left the companion too
-    # little time to arm and climb within PX4's COM_DISARM_PRFLT (10 s simulated)
     out = subprocess.run([sys.executable, "-m", "companion", "demo", "--json", "--speed-factor",
-                          "3", "--out", str(tmp_path)], capture_output=True, text=True,
+                          "5", "--out", str(tmp_path)], capture_output=True, text=True,
                          timeout=180)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = [line for line in out.stdout.splitlines() if line.strip()]

@@ -185,8 +185,30 @@ MUTATIONS: tuple[Mutation, ...] = (
         "latency-inputs-newest-first",
         "the inputs in flight replayed over the latency newest first",
         MODEL,
-        (("        inputs = iter(self._inputs)\n", "        inputs = iter(reversed(self._inputs))\n"),),
+        (("        newest_first = list(reversed(self._inputs))\n",
+          "        newest_first = list(self._inputs)\n"),),
         ("tests/test_model.py", "tests/test_latency.py")),
+    Mutation(
+        "latency-thrust-on-attitude-delay",
+        "the thrust in flight replayed over the attitude's delay instead of its own",
+        MODEL,
+        (("                            for delay in (self.latency_s, self.thrust_latency_s))",
+          "                            for delay in (self.latency_s, self.latency_s))"),),
+        ("tests/test_model.py",)),
+    Mutation(
+        "pid-derivative-unfiltered",
+        "the PID's D term on the raw velocity difference (PX4's MPC_VELD_LP filter left out)",
+        "companion/control/baselines.py",
+        (("        self._deriv_alpha = dt / (dt + 1.0 / (2.0 * math.pi * lp_hz)) if lp_hz > 0.0 else 1.0",
+          "        self._deriv_alpha = 1.0"),),
+        ("tests/test_baselines.py", "tests/test_pid_replays_px4.py")),
+    Mutation(
+        "limit-cycle-thrust-unwatched",
+        "the supervisor watching roll and pitch only, not the thrust",
+        "companion/control/supervisor.py",
+        (("        u = np.asarray(u, float)[:3]\n",
+          "        u = np.asarray(u, float)[:3] * np.array([1.0, 1.0, 0.0])\n"),),
+        ("tests/test_supervisor.py",)),
 )
 
 _GUARD_PLUGIN = textwrap.dedent('''

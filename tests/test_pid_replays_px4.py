@@ -76,6 +76,7 @@ def test_the_flights_are_there_and_hold_a_step():
 @pytest.mark.parametrize("path", FLIGHTS, ids=lambda p: p.stem)
 def test_our_pid_asks_for_the_acceleration_px4s_position_controller_asked_for(path):
     corr, rms = agreement(read_flight(path), deriv_lp_hz=Tuning().pid_vel_deriv_lp_hz)
+    print(f"\n{path.stem}: corr n/e/d {corr.round(4)}, RMS difference {rms.round(3)} m/s²")
     assert np.all(corr[:2] > 0.999) and np.all(rms[:2] < 0.03), (corr, rms)   # n, e
     assert corr[2] > 0.995 and rms[2] < 0.06, (corr, rms)                       # d
 

@@ -196,6 +196,15 @@ MUTATIONS: tuple[Mutation, ...] = (
           "                            for delay in (self.latency_s, self.latency_s))"),),
         ("tests/test_model.py",)),
     Mutation(
+        "observer-delay-whole-periods-dropped",
+        "the disturbance observer takes every input as sent less than a period before it acts",
+        OBSERVER,
+        (("        u_new = np.array([newest_first[n][c] for c, n in zip(channels, self._periods)])\n"
+          "        u_old = np.array([newest_first[n + 1][c] for c, n in zip(channels, self._periods)])\n",
+          "        u_new = np.array([newest_first[0][c] for c, n in zip(channels, self._periods)])\n"
+          "        u_old = np.array([newest_first[1][c] for c, n in zip(channels, self._periods)])\n"),),
+        ("tests/test_observer.py", "tests/test_latency.py")),
+    Mutation(
         "pid-derivative-unfiltered",
         "the PID's D term on the raw velocity difference (PX4's MPC_VELD_LP filter left out)",
         "companion/control/baselines.py",

@@ -84,13 +84,14 @@ def test_without_compensation_the_default_costs_limit_cycle_and_with_it_they_set
 
 
 def test_the_observer_does_not_mistake_the_latency_for_a_disturbance():
-    """A plant whose input acts ``latency_s`` late, in calm air, flown through a step: the
-    latency-aware filter keeps its disturbance estimate near zero; one that ignores the delay
-    reads the late response as wind."""
+    """A plant whose input (every channel, the thrust too) acts ``latency_s`` late, in calm air,
+    flown through a step: the latency-aware filter keeps its disturbance estimate near zero;
+    one that ignores the delay reads the late response as wind."""
     from companion.control.observer import DisturbanceObserver
 
     def peak_spurious_estimate(latency_model_s: float) -> float:
-        t = dataclasses.replace(SIX_STATE, latency_s=latency_model_s)
+        t = dataclasses.replace(SIX_STATE, latency_s=latency_model_s,
+                                thrust_latency_s=latency_model_s)
         obs = DisturbanceObserver(t)
         lat, dt = 0.03, t.control_dt_s   # the plant's true latency, within one period
         early, late = linear_model(t.mass_kg, lat, "zoh"), linear_model(t.mass_kg, dt - lat, "zoh")

@@ -10,6 +10,8 @@ The disturbance estimate is the wind estimate: force = ``mass_kg * disturbance_m
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
@@ -23,10 +25,13 @@ class DisturbanceObserver:
     """Steady-state Kalman filter on the disturbance-augmented model, at ``control_dt_s``.
 
     Call :meth:`update` once per control period with the measured state and the input sent at
-    the start of the period that just ended. With ``tuning.latency_s`` = L > 0 that input acts
-    only after L: the first L of the period still carried the input sent before it, and the
-    prediction says so (exact discretisation with an input delay, L capped at the period), so
-    the filter does not mistake the latency for a disturbance.
+    the start of the period that just ended. Each input acts only after its delay — roll and
+    pitch ``tuning.latency_s``, the thrust ``tuning.thrust_latency_s`` — so over the period the
+    filter predicts across, a channel with delay ``L = (n + f) dt`` carried for its first
+    ``f dt`` the input sent ``n + 1`` periods before that one and then the one sent ``n``
+    before (exact discretisation with an input delay, the inputs kept): the filter does not
+    mistake the latency for a disturbance. (Before, the delay was capped at one period; with
+    100 ms more link delay each way the offset-free MPC then swung by metres.)
     """
 
     def __init__(self, tuning: Tuning) -> None:
@@ -35,14 +40,21 @@ class DisturbanceObserver:
         self.model: LinearModel = linear_model(tuning.mass_kg, dt, "zoh")
         m = self.model
         self._a = np.block([[m.a, m.bd], [np.zeros((3, STATE_SIZE)), np.eye(3)]])
-        delay = min(tuning.latency_s, dt)
-        early = linear_model(tuning.mass_kg, delay, "zoh") if delay > 0.0 else None
-        late = linear_model(tuning.mass_kg, dt - delay, "zoh") if delay < dt else None
-        b_old = late.a @ early.b if early is not None and late is not None else (
-            m.b if late is None else np.zeros_like(m.b))
-        b_new = late.b if late is not None else np.zeros_like(m.b)
+        b_old, b_new = np.zeros_like(m.b), np.zeros_like(m.b)
+        self._periods = np.zeros(INPUT_SIZE, dtype=int)
+        """n per input channel: whole periods of its delay."""
+        delays = (tuning.latency_s, tuning.latency_s, tuning.thrust_latency_s)
+        for c, delay in enumerate(delays):
+            n = int(np.floor(delay / dt + 1e-9))
+            early_s = delay - n * dt
+            self._periods[c] = n
+            late = linear_model(tuning.mass_kg, dt - early_s, "zoh")
+            b_new[:, c] = late.b[:, c]
+            if early_s > 1e-12:
+                b_old[:, c] = (late.a @ linear_model(tuning.mass_kg, early_s, "zoh").b)[:, c]
         pad = np.zeros((3, INPUT_SIZE))
         self._b_old, self._b_new = np.vstack([b_old, pad]), np.vstack([b_new, pad])
+        self._inputs: deque[np.ndarray] = deque(maxlen=int(self._periods.max()) + 2)
         self._c = np.hstack([np.eye(STATE_SIZE), np.zeros((STATE_SIZE, 3))])
         # White acceleration noise on each axis (pos, vel) plus a random-walk disturbance.
         sa2 = tuning.observer_accel_noise_mps2**2
@@ -55,19 +67,24 @@ class DisturbanceObserver:
         p = solve_discrete_are(self._a.T, self._c.T, q, r)  # a-priori error covariance
         self.gain = p @ self._c.T @ np.linalg.inv(self._c @ p @ self._c.T + r)  # (9, 6)
         self._estimate: np.ndarray | None = None
-        self._u_before: np.ndarray | None = None
 
     def reset(self) -> None:
-        """Forget the estimate; the next update starts from the measurement and zero disturbance."""
+        """Forget the estimate and the inputs; the next update starts from the measurement and
+        zero disturbance."""
         self._estimate = None
-        self._u_before = None
+        self._inputs.clear()
 
     def update(self, x_measured: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
         """Predict with ``u_applied`` and correct with ``x_measured``; returns the estimate (9,)."""
         y = np.asarray(x_measured, float)
-        u_new = np.asarray(u_applied, float)
-        u_old = u_new if self._u_before is None else self._u_before
-        self._u_before = u_new
+        u = np.asarray(u_applied, float).copy()
+        while len(self._inputs) < self._inputs.maxlen - 1:   # before any history: u held
+            self._inputs.append(u)
+        self._inputs.append(u)
+        newest_first = list(reversed(self._inputs))
+        channels = np.arange(INPUT_SIZE)
+        u_new = np.array([newest_first[n][c] for c, n in zip(channels, self._periods)])
+        u_old = np.array([newest_first[n + 1][c] for c, n in zip(channels, self._periods)])
         if self._estimate is None:
             self._estimate = np.concatenate([y, np.zeros(3)])
             return self._estimate.copy()

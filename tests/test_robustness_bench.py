@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from companion.evaluation.robustness import main, plant_args, table
 
 
@@ -34,6 +36,9 @@ def test_bad_arguments_are_refused_before_anything_flies(capsys):
     assert main(["--slowdown", "fast"]) == 2
     assert main(["--slowdown", "100"]) == 2
     assert "slowdown" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as refused:      # only the MPCs: the table is about models
+        main(["--controller", "pid"])
+    assert refused.value.code == 2 and "invalid choice: 'pid'" in capsys.readouterr().err
 
 
 def test_the_handover_to_the_pid_is_read_from_the_log_and_shown(tmp_path):

@@ -4,7 +4,7 @@ A benchmark, not a test: for the bundled plant with its attitude loop scaled by 
 (MC_ROLL_P / MC_PITCH_P = 4 / k and MC_ROLLRATE_K / MC_PITCHRATE_K = 1 / k slow both loops by
 about k; k = 0.5 is twice as fast) and an extra link delay (`sitl-plant --latency-ms`), it
 identifies the vehicle (`companion identify`, its holds flown by the PID baseline, which needs
-no model of the attitude loop), then flies the paper mission twice: with the
+no model of the attitude loop), then flies the paper mission twice (with `mpc`, or `--controller mpc-offset-free`): with the
 identified model (`--vehicle`) and with the default model left as it is. Over the last 2 s of
 the final hold it reports the peak-to-peak per axis and the share of roll/pitch setpoints at
 the tilt bound, and the outcome. Writes a Markdown table and JSON (``--out``).
@@ -65,11 +65,12 @@ def hold_figures(log_path: Path, tilt_limit_deg: float) -> dict:
             "handover_s": float(t[handed[0]] - t[mission][0]) if handed.size else math.nan}
 
 
-async def _fly(args: list[str], tuning: Tuning, log_path: Path) -> dict:
+async def _fly(args: list[str], tuning: Tuning, log_path: Path, controller: str) -> dict:
     async with PlantProcess(speed_factor=SPEED_FACTOR, extra_args=args) as plant:
         summary = await fly(FlightOptions(connect_url=plant.connect_url,
                                           mission=load_mission("paper"), tuning=tuning,
-                                          log_path=log_path, config=AppConfig()))
+                                          controller=controller, log_path=log_path,
+                                          config=AppConfig()))
     return {"outcome": summary.outcome, **hold_figures(log_path, tuning.tilt_abs_max_deg)}
 
 
@@ -83,7 +84,7 @@ async def _identify(args: list[str], vehicle_path: Path) -> str:
     return "" if proc.returncode == 0 else out.decode(errors="replace").strip().splitlines()[-1]
 
 
-async def one_vehicle(slowdown: float, delay_ms: float, work: Path) -> dict:
+async def one_vehicle(slowdown: float, delay_ms: float, work: Path, controller: str) -> dict:
     args = plant_args(slowdown, delay_ms)
     name = f"k{slowdown:g}-d{delay_ms:g}"
     tuning = load_tuning("default")
@@ -96,8 +97,8 @@ async def one_vehicle(slowdown: float, delay_ms: float, work: Path) -> dict:
                              "attitude_time_constant_s": model.attitude_time_constant_s,
                              "thrust_latency_s": model.thrust_latency_s}
         row["with_identified"] = await _fly(args, with_vehicle(tuning, vehicle),
-                                            work / f"{name}-identified.csv")
-    row["with_default"] = await _fly(args, tuning, work / f"{name}-default.csv")
+                                            work / f"{name}-identified.csv", controller)
+    row["with_default"] = await _fly(args, tuning, work / f"{name}-default.csv", controller)
     return row
 
 
@@ -123,12 +124,13 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-async def run(slowdowns: Sequence[float], delays: Sequence[float], work: Path) -> list[dict]:
+async def run(slowdowns: Sequence[float], delays: Sequence[float], work: Path,
+              controller: str = "mpc") -> list[dict]:
     jobs = [(k, d) for k in slowdowns for d in delays]
     rows: list[dict] = []
     for i in range(0, len(jobs), 2):   # two vehicles at a time: this machine has two cores
         batch = jobs[i:i + 2]
-        rows += await asyncio.gather(*(one_vehicle(k, d, work) for k, d in batch))
+        rows += await asyncio.gather(*(one_vehicle(k, d, work, controller) for k, d in batch))
         for r in rows[-len(batch):]:
             print(f"×{r['slowdown']:g} +{r['delay_ms']:g} ms: identified "
                   f"{(r.get('with_identified') or {}).get('outcome', r['identify_error'])}, "
@@ -142,6 +144,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="attitude-loop slowdowns k, comma-separated (default 0.5,1,2.5,4)")
     p.add_argument("--delay-ms", default=",".join(f"{d:g}" for d in DELAYS_MS),
                    help="extra link delays, ms, comma-separated (default 0,50,100)")
+    p.add_argument("--controller", default="mpc", choices=("mpc", "mpc-offset-free"),
+                   help="the MPC flown with each model (default mpc)")
     p.add_argument("--out", default="robustness-output", help="folder for the table and logs")
     args = p.parse_args(argv)
     try:
@@ -156,7 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    rows = asyncio.run(run(slowdowns, delays, out))
+    rows = asyncio.run(run(slowdowns, delays, out, args.controller))
     (out / "robustness.json").write_text(json.dumps(rows, indent=1))
     text = table(rows)
     (out / "robustness.md").write_text(text + "\n")

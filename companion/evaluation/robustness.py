@@ -4,8 +4,9 @@ A benchmark, not a test: for the bundled plant with its attitude loop scaled by 
 (MC_ROLL_P / MC_PITCH_P = 4 / k and MC_ROLLRATE_K / MC_PITCHRATE_K = 1 / k slow both loops by
 about k; k = 0.5 is twice as fast) and an extra link delay (`sitl-plant --latency-ms`), it
 identifies the vehicle (`companion identify`, its holds flown by the PID baseline, which needs
-no model of the attitude loop), then flies the paper mission twice (with `mpc`, or `--controller mpc-offset-free`): with the
-identified model (`--vehicle`) and with the default model left as it is. Over the last 2 s of
+no model of the attitude loop), then flies the paper mission twice (with `mpc`, or
+`--controller mpc-offset-free`): with the identified model (`--vehicle`) and with the default
+model left as it is. Over the last 2 s of
 the final hold it reports the peak-to-peak per axis and the share of roll/pitch setpoints at
 the tilt bound, and the outcome. Writes a Markdown table and JSON (``--out``).
 """

@@ -192,8 +192,8 @@ MUTATIONS: tuple[Mutation, ...] = (
         "latency-thrust-on-attitude-delay",
         "the thrust in flight replayed over the attitude's delay instead of its own",
         MODEL,
-        (("                            for delay in (self.latency_s, self.thrust_latency_s))",
-          "                            for delay in (self.latency_s, self.latency_s))"),),
+        (("        delays = (latency_s, thrust_latency_s)\n",
+          "        delays = (latency_s, latency_s)\n"),),
         ("tests/test_model.py",)),
     Mutation(
         "observer-delay-whole-periods-dropped",

@@ -152,37 +152,31 @@ class LatencyPredictor:
         if not (latency_s >= 0.0 and thrust_latency_s >= 0.0 and dt_s > 0.0):
             raise ValueError(f"latencies must be >= 0 and dt_s > 0, got {latency_s!r}, "
                              f"{thrust_latency_s!r}, {dt_s!r}")
-        self.latency_s, self.thrust_latency_s, self.dt_s = latency_s, thrust_latency_s, dt_s
-        self._mass_kg = mass_kg
         self.count = math.ceil(latency_s / dt_s - 1e-9) if latency_s > 0.0 else 0
         """m: the inputs in flight."""
-        self._segments = self._plan() if self.count else []
-        self._models: dict[float, LinearModel] = {}
+        self._pieces = [(linear_model(mass_kg, duration, "zoh"), j_att, j_thr) for duration,
+                        j_att, j_thr in self._plan(latency_s, thrust_latency_s, dt_s)]
         self._inputs: deque[np.ndarray] = deque(maxlen=max(self.count, 1))
 
-    def _plan(self) -> list[tuple[float, int, int]]:
+    def _plan(self, latency_s: float, thrust_latency_s: float, dt_s: float
+              ) -> list[tuple[float, int, int]]:
         """``(duration_s, j_attitude, j_thrust)`` per piece of ``[0, L]`` (``j``: periods ago
         minus one the input was sent, 0 the last one)."""
-        cuts = {0.0, self.latency_s}
-        for delay in (self.latency_s, self.thrust_latency_s):
-            cuts.update(delay - j * self.dt_s for j in range(self.count + 1)
-                        if 0.0 < delay - j * self.dt_s < self.latency_s)
+        delays = (latency_s, thrust_latency_s)
+        cuts = {0.0, latency_s}
+        for delay in delays:
+            cuts.update(delay - j * dt_s for j in range(self.count + 1)
+                        if 0.0 < delay - j * dt_s < latency_s)
         edges = sorted(cuts)
         pieces = []
         for s0, s1 in zip(edges[:-1], edges[1:]):
             if s1 - s0 < 1e-9:
                 continue
             mid = 0.5 * (s0 + s1)
-            j_att, j_thr = (min(max(math.floor((delay - mid) / self.dt_s), 0), self.count - 1)
-                            for delay in (self.latency_s, self.thrust_latency_s))
+            j_att, j_thr = (min(max(math.floor((delay - mid) / dt_s), 0), self.count - 1)
+                            for delay in delays)
             pieces.append((s1 - s0, j_att, j_thr))
         return pieces
-
-    def _model(self, duration_s: float) -> LinearModel:
-        key = round(duration_s, 9)
-        if key not in self._models:
-            self._models[key] = linear_model(self._mass_kg, duration_s, "zoh")
-        return self._models[key]
 
     def reset(self) -> None:
         """Forget the inputs in flight."""
@@ -199,7 +193,7 @@ class LatencyPredictor:
             self._inputs.append(u)
         self._inputs.append(u)
         newest_first = list(reversed(self._inputs))
-        for duration, j_att, j_thr in self._segments:
+        for model, j_att, j_thr in self._pieces:
             u_k = np.array([newest_first[j_att][0], newest_first[j_att][1], newest_first[j_thr][2]])
-            x = step(self._model(duration), x, u_k, d_mps2)
+            x = step(model, x, u_k, d_mps2)
         return x

@@ -30,8 +30,7 @@ class DisturbanceObserver:
     filter predicts across, a channel with delay ``L = (n + f) dt`` carried for its first
     ``f dt`` the input sent ``n + 1`` periods before that one and then the one sent ``n``
     before (exact discretisation with an input delay, the inputs kept): the filter does not
-    mistake the latency for a disturbance. (Before, the delay was capped at one period; with
-    100 ms more link delay each way the offset-free MPC then swung by metres.)
+    mistake the latency for a disturbance.
     """
 
     def __init__(self, tuning: Tuning) -> None:

@@ -647,7 +647,6 @@ def analyse(record: IdentifyRecord, *, pre_s: float = 0.3, post_s: float = 0.1) 
             raise IdentificationError(f"{axis}: no {axis} excitation was flown")
         fit = fit_fopdt(windows, sp[:, 0], sp[:, col])
         axes[axis] = AxisData(fit, tuple(windows), (sp[:, 0], sp[:, col]), tuple(starts))
-    latency = float(np.mean([a.fit.delay_s for a in axes.values()]))
 
     # hover thrust: the controller's setpoints in the holds (after their first second)
     holds = [(t0 + 1.0, t1) for _, kind, t0, t1 in segments if kind == "hold"]

@@ -1,7 +1,7 @@
 """Flights that crash are recorded as failed with their logs, and the campaign goes on.
 
 One worker, three seeds of the short hover: the first flight's plant is killed mid-flight
-(SIGKILL: the vehicle vanishes), the second flight's worker process is killed (a crash of the
+(SIGKILL: the vehicle vanishes, and the flight ends with it), the second flight's worker process is killed (a crash of the
 companion's process), the third flies. Processes are found by their command line, which holds
 this test's own folder, and killed by pid.
 """
@@ -69,7 +69,9 @@ def test_a_killed_plant_and_a_killed_worker_are_failed_rows_and_the_rest_flies(t
     rows = {int(r["seed"]): r for r in read_table(out / campaign.TABLE_NAME)}
     assert sorted(rows) == [0, 1, 2]
     vanished, crashed, flown = rows[0], rows[1], rows[2]
-    assert vanished["status"] == "failed" and vanished["outcome"] != "landed"
+    assert vanished["status"] == "failed"
+    # ended when its plant did, not after the link's reattach timeout
+    assert "the plant process ended mid-flight (exit code -9)" in vanished["outcome"]
     assert (out / vanished["truth_log"]).is_file() and (out / vanished["flight_log"]).is_file()
     assert crashed["status"] == "failed"
     assert crashed["outcome"].startswith("error: worker process died"), crashed["outcome"]

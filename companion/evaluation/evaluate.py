@@ -25,17 +25,21 @@ import sys
 import tempfile
 import time
 import traceback
-from collections.abc import Mapping, Sequence
+from collections.abc import Coroutine, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, replace
 from multiprocessing import get_context
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from companion.flight.config import AppConfig, SafetyConfig
 from companion.evaluation.cases import (CASES, CONTROLLERS, HOVER_S, Case, FlightResult,
                                        FlightSpec, case_mission, flies)
+
+if TYPE_CHECKING:
+    from companion.link.plant_process import PlantProcess
 
 __all__ = [
     "Case",
@@ -403,7 +407,7 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
                                            ("wind_level", f"{spec.wind_level:g}"),
                                            ("airframe", spec.airframe or "case")),
                 **_lockstep_kwargs(spec))
-            summary = await flight_mod.fly(options, ui=ui)
+            summary = await _fly_while_the_plant_runs(flight_mod.fly(options, ui=ui), plant)
             await asyncio.sleep(0.05)
         finally:
             gcs.close()
@@ -414,6 +418,27 @@ async def _fly(spec: FlightSpec, flight_log: Path, truth_log: Path) -> dict:
             raise RuntimeError(f"the plant did not confirm wind scenario {case.scenario} "
                                f"(STATUSTEXT seen: {gcs.statustexts[-3:]})")
     return result
+
+
+async def _fly_while_the_plant_runs(flight: Coroutine[Any, Any, Any], plant: PlantProcess) -> Any:
+    """Await ``flight``; a plant process that ends first ends it at once (the companion would
+    otherwise wait out its reattach timeout for a vehicle that cannot come back)."""
+    from companion.link.plant_process import PlantError
+
+    flying = asyncio.ensure_future(flight)
+    exited = asyncio.ensure_future(plant.wait())
+    try:
+        await asyncio.wait({flying, exited}, return_when=asyncio.FIRST_COMPLETED)
+        if flying.done():
+            return flying.result()
+        flying.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await flying
+        raise PlantError(f"the plant process ended mid-flight (exit code {exited.result()})",
+                         exited.result())
+    finally:
+        exited.cancel()
+        flying.cancel()
 
 
 def _summary_dict(summary: object) -> dict:

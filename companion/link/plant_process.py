@@ -165,6 +165,11 @@ class PlantProcess:
         self._stderr_file.seek(0)
         return self._stderr_file.read().decode(errors="replace")[-chars:]
 
+    async def wait(self) -> int:
+        """Until the plant process ends; its exit code (negative: the signal that ended it)."""
+        assert self._proc is not None, "start() first"
+        return await self._proc.wait()
+
     def kill(self) -> None:
         """SIGKILL at once (a vehicle that vanishes mid-flight)."""
         if self.running:

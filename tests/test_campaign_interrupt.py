@@ -1,7 +1,7 @@
 """Ctrl-C during a campaign leaves a valid table and no process behind; the same command then
 flies only what is missing. The campaign runs as its own process (`python -m companion
 campaign`), on the local pool and on a local Ray, interrupted with SIGINT by pid once its first
-row is in the table and the next flight is airborne."""
+row is in the table and the next flight is airborne; the rest is then flown on the local pool."""
 
 from __future__ import annotations
 
@@ -83,8 +83,12 @@ def test_ctrl_c_leaves_whole_rows_and_the_same_command_resumes(tmp_path, engine)
     while time.monotonic() < deadline and (plant_pids(str(out)) or any(map(_alive, workers))):
         time.sleep(0.1)
     assert plant_pids(str(out)) == [] and not any(map(_alive, workers))
-    # the same command: the flight that had not finished, and only that one
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    # the same command flies the flight that had not finished, and only that one; Ray's table
+    # resumes on the local pool (the table is the engines' common ground; a second Ray start
+    # would cost seconds and test nothing more: tests/test_campaign_ray.py flies a whole grid)
+    again = subprocess.run([*cmd[:cmd.index("--engine") + 1], "local",
+                            *cmd[cmd.index("--engine") + 2:]],
+                           capture_output=True, text=True, timeout=180)
     assert again.returncode == 0, again.stderr
     assert "1 already in" in again.stdout and "1 to fly" in again.stdout
     final = read_table(table)

@@ -318,7 +318,8 @@ def test_lockstep_flights_in_dryden_wind_are_identical_at_any_speed(tmp_path):
     from companion.evaluation.logs import read_flight_log, read_ground_truth
 
     runs = {}
-    for name, speed in (("full-a", 0.0), ("full-b", 0.0), ("real-time", 1.0)):
+    # twice at full speed, once paced at 2x real time (a paced plant sleeps between ticks)
+    for name, speed in (("full-a", 0.0), ("full-b", 0.0), ("paced", 2.0)):
         summary, wall_s = asyncio.run(lockstep_flight(tmp_path / name, speed))
         assert summary.outcome == "landed", summary.events
         assert summary.lockstep_timeouts == 0, summary.events
@@ -329,7 +330,7 @@ def test_lockstep_flights_in_dryden_wind_are_identical_at_any_speed(tmp_path):
     truth_a, flight_a = runs["full-a"]
     assert np.ptp(truth_a["wind_vel_e_mps"]) > 0.05       # the turbulence was felt
     assert truth_a["pos_d_m"].min() < -0.9 and truth_a["armed"][-1] == 0
-    for other in ("full-b", "real-time"):
+    for other in ("full-b", "paced"):
         truth, flight = runs[other]
         assert truth.columns == truth_a.columns and len(truth) == len(truth_a)
         for column in truth_a.columns:   # every column, bit for bit

@@ -100,10 +100,10 @@ class PidController:
     Position error -> velocity setpoint (MPC_XY_P, MPC_Z_P, velocity limits, reference velocity
     as feed-forward); velocity error -> acceleration setpoint (P, I, D on the measured
     acceleration, here the finite difference of the velocity low-passed as PX4's MPC_VELD_LP);
-    acceleration -> body z axis with PX4's tilt limit and a collective thrust. Anti-windup as PX4: tracking anti-windup
-    horizontally (gain 2 / MPC_XY_VEL_P_ACC), integration stopped vertically while the thrust
-    saturates in the direction of the error, |vertical integral| <= g. The output is then
-    clipped to the same input and rate bounds as every controller here.
+    acceleration -> body z axis with PX4's tilt limit and a collective thrust. Anti-windup as
+    PX4: tracking anti-windup horizontally (gain 2 / MPC_XY_VEL_P_ACC), integration stopped
+    vertically while the thrust saturates in the direction of the error, |vertical integral|
+    <= g. The output is then clipped to the same input and rate bounds as every controller here.
     """
 
     def __init__(self, tuning: Tuning, *, preview: bool = False) -> None:

@@ -81,9 +81,8 @@ class DisturbanceObserver:
             self._inputs.append(u)
         self._inputs.append(u)
         newest_first = list(reversed(self._inputs))
-        channels = np.arange(INPUT_SIZE)
-        u_new = np.array([newest_first[n][c] for c, n in zip(channels, self._periods)])
-        u_old = np.array([newest_first[n + 1][c] for c, n in zip(channels, self._periods)])
+        u_new = np.array([newest_first[n][c] for c, n in enumerate(self._periods)])
+        u_old = np.array([newest_first[n + 1][c] for c, n in enumerate(self._periods)])
         if self._estimate is None:
             self._estimate = np.concatenate([y, np.zeros(3)])
             return self._estimate.copy()

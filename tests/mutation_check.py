@@ -199,10 +199,10 @@ MUTATIONS: tuple[Mutation, ...] = (
         "observer-delay-whole-periods-dropped",
         "the disturbance observer takes every input as sent less than a period before it acts",
         OBSERVER,
-        (("        u_new = np.array([newest_first[n][c] for c, n in zip(channels, self._periods)])\n"
-          "        u_old = np.array([newest_first[n + 1][c] for c, n in zip(channels, self._periods)])\n",
-          "        u_new = np.array([newest_first[0][c] for c, n in zip(channels, self._periods)])\n"
-          "        u_old = np.array([newest_first[1][c] for c, n in zip(channels, self._periods)])\n"),),
+        (("        u_new = np.array([newest_first[n][c] for c, n in enumerate(self._periods)])\n"
+          "        u_old = np.array([newest_first[n + 1][c] for c, n in enumerate(self._periods)])\n",
+          "        u_new = np.array([newest_first[0][c] for c, n in enumerate(self._periods)])\n"
+          "        u_old = np.array([newest_first[1][c] for c, n in enumerate(self._periods)])\n"),),
         ("tests/test_observer.py", "tests/test_latency.py")),
     Mutation(
         "pid-derivative-unfiltered",

@@ -194,16 +194,25 @@ def replay(truth: dict, flight_s: float = FLIGHT_S) -> dict:
             for i, name in enumerate(COLUMNS)}
 
 
+def flew_the_script(truth: dict) -> bool:
+    """The run reached OFFBOARD, never tripped the offboard-loss failsafe and ended aloft."""
+    return bool(np.any(truth["mode"] == "OFFBOARD") and not np.any(truth["failsafe"] == 1)
+                and -truth["pos_d_m"][-1] > 0.5)
+
+
 def test_a_30_s_flight_at_10x_is_exactly_the_pure_session_fed_the_same_arrivals(tmp_path):
-    # A late start, or a stream that began too late for the scripted OFFBOARD request (a busy
-    # machine descheduled the client: each of its wall ms is 10 ms of flight), is flown again.
+    # A late start, a stream that began too late for the scripted OFFBOARD request, or one that
+    # stalled past COM_OF_LOSS_T mid-flight or arrived so late that the open-loop thrust script
+    # sank to the ground (a busy machine descheduled the client: each of its wall ms is 10 ms of
+    # flight) says nothing about the server, so it is flown again. The replay below is exact
+    # whatever the arrivals were; the run only has to be one that flew.
     for attempt in range(6):
         wall = fly_scripted(10.0, tmp_path / f"x10_{attempt}.csv", LONG_FLIGHT_S)
         if wall is not None:
             logged = read_truth(tmp_path / f"x10_{attempt}.csv")
-            if np.any(logged["mode"] == "OFFBOARD"):
+            if flew_the_script(logged):
                 break
-    assert wall is not None and np.any(logged["mode"] == "OFFBOARD"), "6 starved runs"
+    assert wall is not None and flew_the_script(logged), "6 runs starved by a busy machine"
     again = replay(logged, LONG_FLIGHT_S)
     n = len(again["t_s"])
     print(f"\n{LONG_FLIGHT_S - START_S:.0f} s simulated at 10x: {wall:.2f} s wall")

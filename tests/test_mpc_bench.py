@@ -1,14 +1,15 @@
 """The solve-time benchmark: its plant (the linear model with the input delay the MPC compensates
-for), its closed loop and its first-move accuracy figure."""
+for and the attitude lag it models), its closed loop and its first-move accuracy figure."""
 
 import dataclasses
 
 import numpy as np
+import pytest
 
 from companion.evaluation.bench import TIGHT_EPS, DelayedPlant, first_move_accuracy, fly_closed_loop
 from companion.control.factory import make_controller
-from companion.control.model import linear_model, step
-from companion.control.tuning import Tuning
+from companion.control.model import GRAVITY_MPS2, linear_model, step
+from companion.control.tuning import Tuning, load_tuning
 
 
 def test_without_delay_the_plant_is_the_zoh_model():
@@ -36,6 +37,36 @@ def test_an_input_takes_effect_after_the_delay():
         if k == 0:
             np.testing.assert_allclose(x, 0.0)  # nothing sent has arrived yet
     np.testing.assert_allclose(x, y, atol=1e-12)
+
+
+def test_the_attitude_lags_its_delayed_setpoint_and_the_thrust_has_its_own_delay():
+    """Closed form from rest: a roll setpoint held from t = 0, taking effect after L and followed
+    as a first-order lag of tau, gives v_e(t) = g roll (s - tau (1 - exp(-s / tau))), s = t - L;
+    a thrust step taking effect after L_T gives v_d(t) = -dc (t - L_T) / m."""
+    tau, delay, thrust_delay, mass = 0.15, 0.1, 0.03, 1.2
+    plant = DelayedPlant(mass, delay, tau, thrust_delay)
+    roll, dc = 0.2, 0.6
+    x = np.zeros(6)
+    for k in range(12):
+        x = plant.advance(x, k * 0.05, 0.05, np.array([roll, 0.0, dc]), np.zeros(3))
+    t = 12 * 0.05
+    s = t - delay
+    assert x[4] == pytest.approx(GRAVITY_MPS2 * roll * (s - tau * (1.0 - np.exp(-s / tau))), rel=1e-9)
+    assert x[5] == pytest.approx(-dc * (t - thrust_delay) / mass, rel=1e-9)
+    assert x[3] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_default_profile_settles_on_its_bench_plant():
+    """The plant is the one the default model describes, so the loop holds still between the
+    steps (on a plant without the attitude lag it limit-cycled at +-30 deg, and the solve times
+    the bench reported were that cycle's)."""
+    t = dataclasses.replace(load_tuning("default"), horizon_steps=20)
+    steps = list(fly_closed_loop(make_controller("mpc", t), t, 200))
+    per_s = round(1.0 / t.control_dt_s)
+    for step_s in (0, 5):   # 2-3.75 s after each step: settled, and before the next one's preview
+        hold = steps[(step_s + 2) * per_s:int((step_s + 3.75) * per_s)]
+        tilt = np.degrees(np.abs(np.array([out.u[:2] for *_, out, _ in hold])))
+        assert tilt.max() < 3.0, (step_s, tilt.max())
 
 
 def test_the_flown_loop_feeds_each_output_back_as_the_next_last_input():

@@ -27,7 +27,7 @@ from companion.control.interface import reference_row_count
 from companion.control.mpc import MpcController
 from companion.evaluation.plain_qp import PlainQp
 from companion.flight.mission import stage_means
-from companion.control.model import LinearModel, linear_model, step as model_step
+from companion.control.model import LinearModel, attitude_model, linear_model, step as model_step
 from companion.control.tuning import Tuning, TuningError, load_tuning
 
 HORIZONS = (5, 10, 20, 50, 100)
@@ -66,36 +66,66 @@ def _scenario_states(scenario: str, times: np.ndarray) -> np.ndarray:
 
 
 class DelayedPlant:
-    """The linear model (exact ZOH) whose input takes effect ``delay_s`` after it is sent: the
-    delay ``tuning.latency_s`` that the MPC and the LQR compensate for. Without it the
-    compensation predicts a motion that never happens and the loop chatters at the rate bound."""
+    """The vehicle the controller's model describes, without its errors: the linear model
+    (exact ZOH) whose roll and pitch setpoints take effect ``delay_s`` after they are sent and
+    are then followed by the actual attitude as a first-order lag of ``attitude_time_constant_s``
+    (0: at once, the paper's ideal attitude loop), and whose thrust takes effect
+    ``thrust_delay_s`` after it is sent. Without the delay the compensation predicts a motion
+    that never happens and the loop chatters at the rate bound; without the lag a controller
+    that models it overdrives the tilt into a ±30° limit cycle."""
 
-    def __init__(self, mass_kg: float, delay_s: float) -> None:
-        self.mass_kg, self.delay_s = mass_kg, delay_s
-        self._inputs: list[tuple[float, np.ndarray]] = [(-math.inf, np.zeros(3))]  # (effective at s, u)
+    def __init__(self, mass_kg: float, delay_s: float, attitude_time_constant_s: float = 0.0,
+                 thrust_delay_s: float | None = None) -> None:
+        self.mass_kg, self.tau_s = mass_kg, attitude_time_constant_s
+        self._delays = (delay_s, delay_s, delay_s if thrust_delay_s is None else thrust_delay_s)
+        # per channel: (effective from s, value), the first one acting since ever
+        self._inputs: list[list[tuple[float, float]]] = [[(-math.inf, 0.0)] for _ in range(3)]
+        self._attitude = np.zeros(2)
+        """The actual roll and pitch (rad), when the attitude lags its setpoint."""
         self._models: dict[float, LinearModel] = {}  # ZOH model per piece length (s)
 
+    @classmethod
+    def for_tuning(cls, tuning: Tuning) -> "DelayedPlant":
+        """The plant ``tuning``'s prediction model describes (its delays and attitude lag)."""
+        return cls(tuning.mass_kg, tuning.latency_s, tuning.attitude_time_constant_s,
+                   tuning.thrust_latency_s)
+
+    def _model(self, duration_s: float) -> LinearModel:
+        key = round(duration_s, 9)
+        if key not in self._models:
+            self._models[key] = (attitude_model(self.mass_kg, key, self.tau_s) if self.tau_s > 0.0
+                                 else linear_model(self.mass_kg, key, "zoh"))
+        return self._models[key]
+
+    def _acting(self, channel: int, t_s: float) -> float:
+        return [v for at, v in self._inputs[channel] if at <= t_s + 1e-12][-1]
+
     def advance(self, x: np.ndarray, t_s: float, dt_s: float, u: np.ndarray, d_mps2: np.ndarray) -> np.ndarray:
-        """Send ``u`` at ``t_s`` and integrate over ``[t_s, t_s + dt_s)``."""
-        self._inputs.append((t_s + self.delay_s, np.asarray(u, float)))
+        """Send ``u`` at ``t_s`` and integrate over ``[t_s, t_s + dt_s)``; ``x`` (6,) NED."""
         end = t_s + dt_s
-        while len(self._inputs) > 1 and self._inputs[1][0] <= t_s:
-            self._inputs.pop(0)
-        times = [t_s] + [te for te, _ in self._inputs[1:] if te < end] + [end]
-        for i, (a, b) in enumerate(zip(times[:-1], times[1:])):
+        cuts = {t_s, end}
+        for c, (queue, delay) in enumerate(zip(self._inputs, self._delays)):
+            queue.append((t_s + delay, float(u[c])))
+            while len(queue) > 1 and queue[1][0] <= t_s:
+                queue.pop(0)
+            cuts.update(at for at, _ in queue[1:] if t_s < at < end)
+        edges = sorted(cuts)
+        state = np.asarray(x, float)
+        if self.tau_s > 0.0:
+            state = np.concatenate([state, self._attitude])
+        for a, b in zip(edges[:-1], edges[1:]):
             if b - a > 1e-12:
-                key = round(b - a, 9)
-                if key not in self._models:
-                    self._models[key] = linear_model(self.mass_kg, key, "zoh")
-                x = model_step(self._models[key], x, self._inputs[i][1], d_mps2)
-        return x
+                u_piece = np.array([self._acting(c, a) for c in range(3)])
+                state = model_step(self._model(b - a), state, u_piece, d_mps2)
+        self._attitude = state[6:8].copy() if self.tau_s > 0.0 else self._attitude
+        return state[:6]
 
 
 def fly_closed_loop(controller, tuning: Tuning, steps: int, seed: int = 0, scenario: str = "step"):
     """Fly ``steps`` control periods on the delayed linear plant in Gaussian force wind; yield
     ``(x, reference, u_prev, output, seconds)`` per step, ``seconds`` being the wall time of
     ``controller.step`` alone (what the caller does between steps is not timed)."""
-    plant = DelayedPlant(tuning.mass_kg, tuning.latency_s)
+    plant = DelayedPlant.for_tuning(tuning)
     rng = np.random.default_rng(seed)
     x, u = np.zeros(6), np.zeros(3)
     for k in range(steps):
@@ -203,10 +233,13 @@ def paper_manoeuvre(tuning: Tuning, name: str, wind: str, seconds: float = 5.0, 
 
     The solver's wall-time budget is raised to 1 s so that the figures describe the control law,
     not the machine's load (the solve-time figures are the other table's), and ``latency_s`` is
-    0: the linear plant has no delay (the paper's ideal attitude loop)."""
-    tuning = dataclasses.replace(tuning, time_budget_s=max(tuning.time_budget_s, 1.0), latency_s=0.0)
+    0: the linear plant has no delay. Its attitude follows the setpoint as the tuning's model
+    says (at once in the paper's profile, the paper's ideal attitude loop; a first-order lag
+    in the default one)."""
+    tuning = dataclasses.replace(tuning, time_budget_s=max(tuning.time_budget_s, 1.0), latency_s=0.0,
+                                 thrust_latency_s=0.0)
     controller = make_controller(name, tuning)
-    plant = linear_model(tuning.mass_kg, tuning.control_dt_s, "zoh")
+    plant = DelayedPlant.for_tuning(tuning)
     rng = np.random.default_rng(seed)
     x, u = np.zeros(6), np.zeros(3)
     xs, us, not_optimal = [x], [], 0
@@ -215,7 +248,8 @@ def paper_manoeuvre(tuning: Tuning, name: str, wind: str, seconds: float = 5.0, 
         not_optimal += out.status not in ("optimal", "lqr", "pid")
         u = out.u
         us.append(u)
-        x = model_step(plant, x, u, paper_wind_force_n(wind, k * tuning.control_dt_s, rng) / tuning.mass_kg)
+        x = plant.advance(x, k * tuning.control_dt_s, tuning.control_dt_s, u,
+                          paper_wind_force_n(wind, k * tuning.control_dt_s, rng) / tuning.mass_kg)
         xs.append(x)
     xs, us = np.array(xs), np.array(us)
     dt = tuning.control_dt_s

@@ -1,7 +1,8 @@
 """``companion bench``: MPC solve-time distribution over closed-loop steps, per horizon.
 
-Flies the linear model (the paper's plant, exact ZOH at ``control_dt_s``, its input delayed by
-``latency_s`` as on the link the controller compensates for) in zero-mean Gaussian
+Flies the vehicle the tuning's model describes (the linear model, exact ZOH, its inputs delayed
+as on the link the controller compensates for, roll and pitch following as the model's attitude
+lag: ``DelayedPlant.for_tuning``) in zero-mean Gaussian
 force wind through the paper's manoeuvre repeated (hover -> +1 m north, east and up -> back,
 every 5 s: ``step``) or the same corners joined by 1 m/s ramps with preview (``ramp``), and times every ``Controller.step`` with ``time.perf_counter`` (this command is a
 shell; the controllers themselves never read a clock). Prints p50/p99/max per configuration

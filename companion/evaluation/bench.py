@@ -26,6 +26,7 @@ import numpy as np
 from companion.control.factory import make_controller
 from companion.control.interface import reference_row_count
 from companion.control.mpc import MpcController
+from companion.evaluation.loop_floor import floor_line, loop_floor
 from companion.evaluation.plain_qp import PlainQp
 from companion.flight.mission import stage_means
 from companion.control.model import LinearModel, attitude_model, linear_model, step as model_step
@@ -310,7 +311,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--paper", action="store_true",
                         help="instead: the paper's manoeuvre per controller and wind (rise, overshoot, offset)")
     parser.add_argument("--seconds", type=float, default=5.0, help="flight time of --paper (default 5)")
+    parser.add_argument("--loop-floor", type=float, metavar="SECONDS",
+                        help="instead: a bare 100 Hz asyncio loop with 1 ms of work per tick in a "
+                             "worker thread for SECONDS of wall time, the deadlines the host alone misses")
     args = parser.parse_args(argv)
+    if args.loop_floor is not None:
+        try:
+            floor = loop_floor(args.loop_floor)
+        except ValueError as exc:
+            parser.error(str(exc))
+        print(floor_line(floor))
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump({"loop_floor": floor, "load_average_end": os.getloadavg()}, fh, indent=2)
+        return 0
     base = load_tuning(args.tuning)
     if args.paper:
         rows = paper_table(base, args.seconds)

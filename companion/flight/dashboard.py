@@ -15,6 +15,7 @@ import json
 import math
 import sys
 import time
+from contextlib import nullcontext
 from dataclasses import asdict
 from typing import Any, Self, TextIO
 
@@ -161,22 +162,6 @@ class JsonUI(_LineUI):
         return json.dumps({"event": text})
 
 
-class QuietUI:
-    """`--quiet`: nothing while flying."""
-
-    def update(self, s: FlightStatus) -> None:
-        pass
-
-    def event(self, text: str) -> None:
-        pass
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        pass
-
-
 def _finite(value: Any) -> Any:
     """JSON has no NaN: None instead."""
     if isinstance(value, float):
@@ -189,11 +174,12 @@ def _finite(value: Any) -> Any:
 
 
 def make_ui(kind: str, title: str = "companion") -> Any:
-    """"dashboard" (falls back to plain lines without a terminal), "plain", "json", "quiet"."""
+    """"dashboard" (falls back to plain lines without a terminal), "plain", "json", "quiet" (a
+    context giving None: the flight then builds no status at all, ~0.2 ms of every step)."""
     if kind == "json":
         return JsonUI()
     if kind == "quiet":
-        return QuietUI()
+        return nullcontext(None)
     if kind == "dashboard" and Console().is_terminal:
         return Dashboard(title)
     return PlainUI()

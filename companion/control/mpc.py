@@ -28,6 +28,8 @@ targets that cancel the estimated disturbance for the offset-free MPC. Only ``q`
 
 from __future__ import annotations
 
+import signal
+
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -411,6 +413,10 @@ class MpcController:
     def _solve(self):
         """One OSQP solve; rho goes back to ``tuning.osqp_rho`` if this solve adapted it."""
         res = self._solver.solve(raise_error=False)
+        if res.info.status_val == _S.OSQP_SIGINT:
+            # OSQP listens for SIGINT while it solves and takes a Ctrl-C meant for the process
+            # (the flight then ignored it); its listener is gone now, so the signal is passed on.
+            signal.raise_signal(signal.SIGINT)
         if res.info.rho_updates:
             self._solver.update_settings(rho=self.tuning.osqp_rho)
         return res

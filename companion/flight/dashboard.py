@@ -175,7 +175,7 @@ def _finite(value: Any) -> Any:
 
 def make_ui(kind: str, title: str = "companion") -> Any:
     """"dashboard" (falls back to plain lines without a terminal), "plain", "json", "quiet" (a
-    context giving None: the flight then builds no status at all, ~0.2 ms of every step)."""
+    context giving None: the flight then builds no status at all, ~0.4 ms of a 100 Hz step)."""
     if kind == "json":
         return JsonUI()
     if kind == "quiet":

@@ -4,7 +4,7 @@ import asyncio
 
 import pytest
 
-from companion.link.clock import VehicleClock, WallClock, make_clock
+from companion.link.clock import TickGrid, VehicleClock, WallClock, make_clock
 
 
 class ScriptedWall:
@@ -121,3 +121,13 @@ def test_a_burst_of_late_samples_does_not_push_the_clock_ahead():
         clock.observe(true_now)
     assert clock.now_s() == pytest.approx(speed * (wall.t - 100.0), abs=0.05)
     assert clock.rate == pytest.approx(speed, rel=0.2)
+
+
+def test_tick_grid_runs_the_latest_tick_due_and_restarts_where_the_clock_jumped_back():
+    grid = TickGrid(10.0, 0.05)
+    assert grid.take(10.0) == 10.0 and grid.next_s == pytest.approx(10.05)
+    assert grid.take(10.051) == pytest.approx(10.05)                   # a little late: its own tick
+    assert grid.take(10.23) == pytest.approx(10.2)                     # 10.1, 10.15 skipped
+    assert grid.next_s == pytest.approx(10.25)                         # the deadline of 10.2
+    assert grid.take(10.24) == pytest.approx(10.25)                    # early: the next tick anyway
+    assert grid.take(3.0) == 3.0 and grid.next_s == pytest.approx(3.05)  # clock back: anew

@@ -1,8 +1,9 @@
 """What this machine allows a Python control loop: the flight loop's timing without the flight.
 
-An asyncio loop ticks on the flight loop's grid (``anchor + k dt``; a late tick runs for the
-latest tick due and skips the ones missed) and each tick hands ``work_s`` of numpy work to a
-worker thread and waits for it, as the flight loop hands its solve to the controller thread.
+An asyncio loop ticks on the flight loop's grid (``companion.link.clock.TickGrid``: a late tick
+runs for the latest tick due and skips the ones missed) and each tick hands ``work_s`` of numpy
+work to a worker thread and waits for it, as the flight loop hands its solve to the controller
+thread.
 A tick that finishes after the next one was due has missed its deadline. No vehicle, link,
 controller or log is involved, so what this loop misses is the host's (scheduling, timers, other
 tenants of a virtual machine), and what the flight loop misses beyond it is the companion's own.
@@ -12,11 +13,12 @@ A benchmark (``companion bench --loop-floor SECONDS``), not a test.
 from __future__ import annotations
 
 import asyncio
-import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+from companion.link.clock import TickGrid
 
 
 def _busy(work_s: float) -> None:
@@ -32,16 +34,14 @@ async def _run(seconds: float, rate_hz: float, work_s: float) -> dict:
     dt = 1.0 / rate_hz
     late_ms, missed = [], 0
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="loop-floor") as worker:
-        anchor = time.monotonic()
-        k = 0
-        while k * dt < seconds:
-            await asyncio.sleep(max(0.0, anchor + k * dt - time.monotonic()))
+        start = time.monotonic()
+        grid = TickGrid(start, dt)
+        while grid.next_s < start + seconds - 1e-9:
+            await asyncio.sleep(max(0.0, grid.next_s - time.monotonic()))
             now = time.monotonic()
-            k = max(k, math.floor((now - anchor) / dt))
-            late_ms.append((now - (anchor + k * dt)) * 1e3)
-            k += 1
+            late_ms.append((now - grid.take(now)) * 1e3)
             await loop.run_in_executor(worker, _busy, work_s)
-            missed += time.monotonic() > anchor + k * dt
+            missed += time.monotonic() > grid.next_s
     late = np.array(late_ms)
     return {"seconds": seconds, "rate_hz": rate_hz, "work_ms": work_s * 1e3, "ticks": int(late.size),
             "skipped_ticks": int(round(seconds * rate_hz)) - int(late.size),

@@ -51,7 +51,7 @@ from companion.flight.mission import Mission, MissionError, MissionReference
 from companion.flight.mission_check import place_mission, prepare_mission
 from companion.flight.actions import LinkActions
 from companion.flight.stages import StageMachine
-from companion.link.clock import Clock, WallClock
+from companion.link.clock import Clock, TickGrid, WallClock
 from companion.link.lockstep import LockstepClock
 from companion.link.state_feed import StateFeed
 from companion.link.vehicle import (MAVSDK_LOG, LinkError, VehicleLink, attitude_message,
@@ -341,25 +341,17 @@ class _Flight:
         self.link.gate.open()
         self.watchdog.watch()
         self.machine.start(self.now())
-        dt = self.tuning.control_dt_s
-        # Ticks on a grid (anchor + k dt), so that the reference is sampled at the same mission
-        # times whatever the wake-up jitter: a step runs for the latest tick due, skipping those
-        # missed; the grid restarts only if the clock jumps back.
-        anchor, k = self.clock.now_s(), 0
+        grid = TickGrid(self.clock.now_s(), self.tuning.control_dt_s)
         last_wake = math.nan
         while self.machine.stage != "done":
             if self.lockstep:
                 await self._settle_commands()
-            await self.clock.sleep_until(anchor + k * dt)
+            await self.clock.sleep_until(grid.next_s)
             now_abs = self.clock.now_s()
-            if now_abs < anchor + (k - 2) * dt:
-                anchor, k = now_abs, 0
-            k = max(k, math.floor((now_abs - anchor) / dt))
-            tick = anchor + k * dt
-            k += 1
+            tick = grid.take(now_abs)
             period_ms = (now_abs - last_wake) * 1e3
             last_wake = now_abs
-            await self.step(tick - self.t0_s, period_ms, deadline_abs_s=anchor + k * dt)
+            await self.step(tick - self.t0_s, period_ms, deadline_abs_s=grid.next_s)
 
     async def step(self, t: float, period_ms: float, deadline_abs_s: float) -> None:
         link, machine = self.link, self.machine

@@ -14,6 +14,7 @@ Both are safe to read from any thread (the watchdog thread reads them).
 from __future__ import annotations
 
 import asyncio
+import math
 import threading
 import time
 from collections import deque
@@ -158,6 +159,29 @@ class VehicleClock:
             if remaining_s <= 0.0:
                 return
             await asyncio.sleep(min(remaining_s * self.wall_per_clock_s(), max_chunk_wall_s))
+
+
+class TickGrid:
+    """Control ticks at ``anchor + k dt`` on a clock's time (s), so that a loop samples the same
+    times whatever its wake-up jitter: a late wake-up runs the latest tick due and skips the
+    ones missed; the grid restarts where the clock jumped back."""
+
+    def __init__(self, start_s: float, dt_s: float) -> None:
+        self._anchor, self._dt, self._k = start_s, dt_s, 0
+
+    @property
+    def next_s(self) -> float:
+        """The next tick (s): what to sleep until, and the deadline of the tick just taken."""
+        return self._anchor + self._k * self._dt
+
+    def take(self, now_s: float) -> float:
+        """The tick to run on waking at ``now_s`` (s)."""
+        if now_s < self._anchor + (self._k - 2) * self._dt:
+            self._anchor, self._k = now_s, 0
+        self._k = max(self._k, math.floor((now_s - self._anchor) / self._dt))
+        tick = self._anchor + self._k * self._dt
+        self._k += 1
+        return tick
 
 
 def make_clock(kind: str, wall: Clock | None = None) -> WallClock | VehicleClock:
